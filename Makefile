@@ -1,0 +1,30 @@
+# The two commands of the README: `make run` and `make test`. Each sets up what it needs.
+PYTHON ?= python3
+VENV   ?= .venv
+PIP    := $(VENV)/bin/pip
+STAMP  := $(VENV)/.install-stamp
+DATA   ?= data
+
+.PHONY: setup run test test-fast clean
+
+setup: $(STAMP)
+	@scripts/system-deps.sh
+
+# Reinstall only when the project's requirements change.
+$(STAMP): pyproject.toml constraints.txt
+	@test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+	$(PIP) install -q -c constraints.txt -e '.[all,dev]'
+	@touch $@
+
+run: setup
+	$(VENV)/bin/surgvil-label demo --out $(DATA)/demo
+
+test: setup
+	$(VENV)/bin/python -m pytest
+
+test-fast: setup
+	$(VENV)/bin/python -m pytest -m "not slow"
+
+clean:
+	rm -rf $(VENV) $(DATA)/demo

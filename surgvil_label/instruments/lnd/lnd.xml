@@ -1,0 +1,56 @@
+<!-- da Vinci Large Needle Driver 400006, from primitive geoms (see README.md).
+     Body frames follow the tool-frame convention of DESIGN.md:
+       shaft  origin where the shaft axis meets the pitch axis, z distal, x = pitch axis
+       pitch  rotates about x; its link runs 9.1 mm along z to the yaw axis (its y)
+       tool   origin on the yaw axis; z = jaw bisector, y = yaw axis
+       blade1, blade2  rotate about y_tool by +jaw/2 and -jaw/2 -->
+<mujoco model="lnd">
+  <compiler angle="degree" autolimits="true"/>
+  <option gravity="0 0 0"/>
+
+  <default>
+    <geom contype="0" conaffinity="0" group="1"/>
+    <joint limited="true" damping="0"/>
+    <site group="4" size="0.0005"/>
+  </default>
+
+  <asset>
+    <material name="lnd_shaft" rgba="0.09 0.09 0.10 1" specular="0.4" shininess="0.5"/>
+    <material name="lnd_metal" rgba="0.74 0.74 0.76 1" specular="0.9" shininess="0.8"/>
+  </asset>
+
+  <worldbody>
+    <body name="shaft" pos="0 0 0.1">
+      <freejoint name="base"/>
+      <geom name="shaft_tube" type="cylinder" size="0.00415" fromto="0 0 -0.35 0 0 -0.0065" material="lnd_shaft"/>
+      <geom name="clevis" type="cylinder" size="0.0035" fromto="0 0 -0.0065 0 0 -0.0015" material="lnd_metal"/>
+      <geom name="clevis_prong_pos" type="box" size="0.0007 0.0025 0.0018" pos="0.0028 0 0" material="lnd_metal"/>
+      <geom name="clevis_prong_neg" type="box" size="0.0007 0.0025 0.0018" pos="-0.0028 0 0" material="lnd_metal"/>
+      <geom name="pitch_pin" type="cylinder" size="0.0012" fromto="-0.0035 0 0 0.0035 0 0" material="lnd_metal"/>
+
+      <body name="pitch_link">
+        <joint name="pitch" type="hinge" axis="1 0 0" range="-80 80"/>
+        <geom name="wrist_link" type="box" size="0.002 0.0026 0.004" pos="0 0 0.0045" material="lnd_metal"/>
+        <geom name="yaw_pin" type="cylinder" size="0.001" fromto="0 -0.003 0.0091 0 0.003 0.0091" material="lnd_metal"/>
+
+        <body name="tool" pos="0 0 0.0091">
+          <joint name="yaw" type="hinge" axis="0 1 0" range="-80 80"/>
+          <inertial pos="0 0 0" mass="0.001" diaginertia="1e-9 1e-9 1e-9"/>
+          <site name="tool" pos="0 0 0"/>
+          <site name="tip" pos="0 0 0.0102"/>
+
+          <body name="blade1">
+            <joint name="blade1" type="hinge" axis="0 1 0" range="0 40"/>
+            <geom name="blade1_jaw" type="box" size="0.0006 0.00125" fromto="0.0006 0 0 0.0006 0 0.0102" material="lnd_metal"/>
+            <site name="blade1_tip" pos="0.0006 0 0.0098"/>
+          </body>
+          <body name="blade2">
+            <joint name="blade2" type="hinge" axis="0 1 0" range="-40 0"/>
+            <geom name="blade2_jaw" type="box" size="0.0006 0.00125" fromto="-0.0006 0 0 -0.0006 0 0.0102" material="lnd_metal"/>
+            <site name="blade2_tip" pos="-0.0006 0 0.0098"/>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
