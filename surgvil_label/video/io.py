@@ -32,6 +32,7 @@ class VideoWriter:
 
     def write(self, rgb: np.ndarray) -> None:
         frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
+        frame.pts = self.frames  # in units of the stream's 1/fps time base
         self._container.mux(self._stream.encode(frame))
         self.frames += 1
 
@@ -43,7 +44,9 @@ class VideoWriter:
 def open_video_writer(path: str | Path, width: int, height: int, fps: float, crf: int = 20) -> Iterator[VideoWriter]:
     """An H.264 (yuv420p) mp4 writer; the file appears at `path` only if the block succeeds.
 
-    A fixed encoder thread count keeps the output identical for identical frames.
+    Identical frames give identical bytes: x264's macroblock-tree rate control is off
+    because its floating-point state was seen to vary from run to run in a process that
+    also renders with Mesa, changing the output.
     """
     if width % 2 or height % 2:
         raise ValueError(f"H.264 yuv420p needs an even frame size, got {width}x{height}")
@@ -52,7 +55,7 @@ def open_video_writer(path: str | Path, width: int, height: int, fps: float, crf
         try:
             stream = container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1001))
             stream.width, stream.height, stream.pix_fmt = width, height, "yuv420p"
-            stream.options = {"crf": str(crf), "preset": "veryfast", "threads": "2"}
+            stream.options = {"crf": str(crf), "preset": "veryfast", "threads": "2", "x264-params": "mbtree=0"}
             writer = VideoWriter(container, stream)
             yield writer
             writer._flush()
