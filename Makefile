@@ -5,7 +5,7 @@ PIP    := $(VENV)/bin/pip
 STAMP  := $(VENV)/.install-stamp
 DATA   ?= data
 
-.PHONY: setup run test test-fast clean
+.PHONY: setup run test test-fast benchmark clean
 
 setup: $(STAMP)
 	@scripts/system-deps.sh
@@ -21,10 +21,14 @@ run: setup
 	$(VENV)/bin/surgvil-label demo --out $(DATA)/demo
 
 test: setup
+	@scripts/system-deps.sh --test
 	$(VENV)/bin/python -m pytest
 
 test-fast: setup
 	$(VENV)/bin/python -m pytest -m "not slow"
+
+benchmark: setup
+	$(VENV)/bin/python benchmarks/synth_speed.py
 
 clean:
 	rm -rf $(VENV) $(DATA)/demo
