@@ -103,7 +103,10 @@ class _FrameMaker:
         if occluded is None:
             occluded = bool(rngs["occluder"].random() < 0.4)
         self.occluded = occluded
-        self.occluder = sample_border_occluder(self.tissue.frame(0.0)[0], rngs["occluder"]) if occluded else None
+        self.occluder = None
+        if occluded:  # on the border the shaft comes from, where tissue flaps hide it
+            side, centre = _shaft_exit(trajectory, camera)
+            self.occluder = sample_border_occluder(self.tissue.frame(0.0)[0], side, centre, rngs["occluder"])
         shadow = rngs["shadow"]
         angle = shadow.uniform(0, 2 * math.pi)
         length = shadow.uniform(3, 10) * camera.width / 960
@@ -136,6 +139,19 @@ class _FrameMaker:
         a, b = self.wrist_px[max(i - 1, 0)], self.wrist_px[min(i + 1, n - 1)]
         steps = min(i + 1, n - 1) - max(i - 1, 0)
         return tuple(((b - a) / steps).tolist()) if steps else (0.0, 0.0)
+
+
+def _shaft_exit(trajectory: Trajectory, camera: Camera) -> tuple[str, float]:
+    """Where the first frame's shaft axis leaves the image: the border and the fraction along it."""
+    wrist, port = trajectory.T_camera_shaft[0, :3, 3], trajectory.port_camera
+    points = wrist + np.linspace(0.0, 1.0, 2000)[:, None] * (port - wrist)
+    u, v = camera.project(points[points[:, 2] > 0.005]).T
+    outside = (u < 0) | (u >= camera.width) | (v < 0) | (v >= camera.height)
+    k = int(np.argmax(outside)) if outside.any() else len(u) - 1
+    x, y = u[k] / camera.width, v[k] / camera.height
+    distances = {"left": x, "right": 1 - x, "top": y, "bottom": 1 - y}
+    side = min(distances, key=distances.get)
+    return side, float(np.clip(x if side in ("top", "bottom") else y, 0.0, 1.0))
 
 
 def _ground_truth(instrument, camera: Camera, trajectory: Trajectory, needle, config: SynthConfig, occluded: bool) -> dict:

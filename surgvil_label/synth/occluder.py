@@ -23,17 +23,22 @@ class BorderOccluder:
         labels[self.alpha >= 0.5] = 0
 
 
-def sample_border_occluder(tissue_rgb: np.ndarray, rng: np.random.Generator, max_depth: float = 0.1) -> BorderOccluder:
-    """A lobe of tissue entering from a random border, at most `max_depth` of the frame deep.
+SIDES = ("top", "bottom", "left", "right")
 
+
+def sample_border_occluder(tissue_rgb: np.ndarray, side: str, centre: float, rng: np.random.Generator,
+                           max_depth: float = 0.1) -> BorderOccluder:
+    """A lobe of tissue entering from `side`, at most `max_depth` of the frame deep.
+
+    `centre` places the lobe along that border, as a fraction of its length.
     `tissue_rgb` (H, W, 3) is the episode's background; the flap shows it mirrored and
     darker, as a closer fold of the same tissue would look.
     """
     h, w = tissue_rgb.shape[:2]
-    side = rng.integers(4)
+    side = SIDES.index(side)
     along = w if side in (0, 1) else h
     across = h if side in (0, 1) else w
-    centre = rng.uniform(0.2, 0.8) * along
+    centre = np.clip(centre + rng.uniform(-0.1, 0.1), 0.0, 1.0) * along
     half_width = rng.uniform(0.15, 0.35) * along
     s = np.arange(along)
     profile = np.clip(1.0 - ((s - centre) / half_width) ** 2, 0.0, None) ** 0.5
