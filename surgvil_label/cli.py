@@ -68,17 +68,22 @@ def _demo(args) -> int:
 
     result = synthesize_episode(args.out, SynthConfig(**DEMO), progress=_progress_bar("demo"), overwrite=True)
     print(f"demo episode: {result.path.resolve()}")
-    for name in ("video.mp4", "camera.json", "gt.json", "masks/"):
+    for name in ("video.mp4", "camera.json", "gt.json", "masks"):
         print(f"  {result.path / name}")
     return 0
 
 
 def _progress_bar(label: str):
+    """A bar redrawn in place on a terminal; one line per tenth of the work in a log."""
+    tty = sys.stderr.isatty()
+
     def report(done: int, total: int) -> None:
-        width = 30
-        filled = width * done // total
-        end = "\n" if done == total else ""
-        print(f"\r{label} [{'#' * filled}{'.' * (width - filled)}] {done}/{total} frames", end=end, file=sys.stderr, flush=True)
+        if tty:
+            filled = 30 * done // total
+            bar = f"[{'#' * filled}{'.' * (30 - filled)}]"
+            print(f"\r{label} {bar} {done}/{total} frames", end="\n" if done == total else "", file=sys.stderr, flush=True)
+        elif done == total or done % max(total // 10, 1) == 0:
+            print(f"{label}: {done}/{total} frames", file=sys.stderr, flush=True)
 
     return report
 
