@@ -271,10 +271,15 @@ def add_shadow(background: np.ndarray, fg_alpha: np.ndarray, offset_px: tuple[in
     if abs(dx) < w and abs(dy) < h:
         shifted[max(dy, 0):h + min(dy, 0), max(dx, 0):w + min(dx, 0)] = \
             src[max(-dy, 0):h + min(-dy, 0), max(-dx, 0):w + min(-dx, 0)]
-    if blur_px > 0.3:
+    if blur_px >= 4.0:
+        # A wide blur loses nothing at quarter resolution and costs a sixteenth.
+        small = cv2.resize(shifted, (max(w // 4, 1), max(h // 4, 1)), interpolation=cv2.INTER_AREA)
+        small = cv2.GaussianBlur(small, (0, 0), float(blur_px) / 4)
+        shifted = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+    elif blur_px > 0.3:
         shifted = cv2.GaussianBlur(shifted, (0, 0), float(blur_px))
     shade = 1.0 - float(strength) * np.clip(shifted, 0.0, 1.0)
-    return (background * shade[:, :, None]).astype(np.float32, copy=False)
+    return cv2.multiply(background, cv2.merge([shade, shade, shade]))
 
 
 def finish(img: np.ndarray, light: np.ndarray, smoke_alpha: np.ndarray,

@@ -15,12 +15,17 @@ class BorderOccluder:
     rgb: np.ndarray
     alpha: np.ndarray
 
+    def __post_init__(self):
+        ys, xs = np.nonzero(self.alpha > 0)
+        box = np.s_[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1] if ys.size else np.s_[0:0, 0:0]
+        object.__setattr__(self, "box", box)  # the only pixels a frame needs to touch
+
     def apply(self, img: np.ndarray, labels: np.ndarray) -> None:
         """Covers `img` (H, W, 3) in place and clears the labels it hides (coverage >= 0.5)."""
-        a = self.alpha[:, :, None]
-        img *= 1.0 - a
-        img += self.rgb * a
-        labels[self.alpha >= 0.5] = 0
+        box = self.box
+        a = self.alpha[box][:, :, None]
+        img[box] = img[box] * (1.0 - a) + self.rgb[box] * a
+        labels[box][self.alpha[box] >= 0.5] = 0
 
 
 SIDES = ("top", "bottom", "left", "right")
