@@ -37,6 +37,24 @@ def _parser() -> argparse.ArgumentParser:
     synth.add_argument("--overwrite", action="store_true", help="replace OUT_DIR if it holds files")
     synth.set_defaults(run=_synth)
 
+    fit = commands.add_parser("fit", help="fit the instrument to every frame: poses.json")
+    fit.add_argument("video", type=Path)
+    fit.add_argument("--instrument", required=True, choices=available_instruments())
+    fit.add_argument("--camera", type=Path, required=True, help="camera.json with the intrinsics")
+    fit.add_argument("--masks", type=Path, required=True, help="folder of per-frame masks 000000.png ...")
+    fit.add_argument("--out", type=Path, required=True, help="where to write poses.json")
+    fit.add_argument("--start", type=int, default=0)
+    fit.add_argument("--end", type=int, default=None, help="one past the last frame (default: the video's end)")
+    fit.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
+    fit.add_argument("--no-depth-calibration", action="store_true", help="report depths as fitted")
+    fit.set_defaults(run=_fit)
+
+    calibrate = commands.add_parser("calibrate-depth", help="fit and store z_gt = a z_est + b from synthetic episodes")
+    calibrate.add_argument("--instrument", required=True, choices=available_instruments())
+    calibrate.add_argument("--episodes", type=Path, nargs="+", required=True, help="episode folders with gt.json")
+    calibrate.add_argument("--device", default="cpu")
+    calibrate.set_defaults(run=_calibrate)
+
     demo = commands.add_parser("demo", help="write a demo episode (a synthetic needle-driver clip)")
     demo.add_argument("--out", type=Path, default=Path("data/demo"))
     demo.set_defaults(run=_demo)
@@ -61,6 +79,42 @@ def _synth(args) -> int:
     result = synthesize_episode(args.out_dir, config, progress=_progress_bar("synth"), overwrite=args.overwrite)
     print(f"{result.path}: {result.frames} frames in {result.seconds:.1f} s ({result.frames / result.seconds:.1f} fps)")
     return 0
+
+
+def _fit(args) -> int:
+    from surgvil_label.pose.config import FitConfig
+    from surgvil_label.pose.episode import fit_video, load_camera, write_poses
+
+    _check_device(args.device)
+    document = fit_video(
+        args.video, args.instrument, load_camera(args.camera), args.masks, start=args.start, end=args.end,
+        config=FitConfig(device=args.device), calibrate_depth=not args.no_depth_calibration,
+        progress=_progress_bar("fit"),
+    )
+    write_poses(args.out, document)
+    low = len(document["low_confidence_frames"])
+    print(f"{args.out}: {len(document['frames'])} frames at {document['fit']['frames_per_second']:.1f} frames/s, "
+          f"{low} low-confidence")
+    return 0
+
+
+def _calibrate(args) -> int:
+    from surgvil_label.pose.calibrate import calibrate_from_episodes
+
+    _check_device(args.device)
+    path, report = calibrate_from_episodes(args.instrument, args.episodes, args.device, progress=_progress_bar("calibrate"))
+    print(f"{path}: a={report['a']:.4f} b={report['b'] * 1000:.2f} mm over {report['frames']} frames, "
+          f"depth RMSE {report['rmse_before_m'] * 1000:.2f} -> {report['rmse_after_m'] * 1000:.2f} mm")
+    return 0
+
+
+def _check_device(device: str) -> None:
+    import torch
+
+    try:
+        torch.empty(0, device=device)
+    except (RuntimeError, AssertionError) as e:
+        raise ValueError(f"device {device!r} is not usable here ({str(e).splitlines()[0]}); use --device cpu") from None
 
 
 def _demo(args) -> int:

@@ -16,6 +16,7 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 
 from surgvil_label.instruments import Instrument
+from surgvil_label.pose.frames import shaft_frames
 from surgvil_label.video import Camera
 
 MAX_ATTEMPTS = 50
@@ -82,7 +83,7 @@ def _sample_once(instrument, camera, n_frames, fps, rng, config) -> Trajectory:
     wrist = PchipInterpolator(times, wrists)(t)
     joints = np.column_stack([PchipInterpolator(times, pitch_yaw)(t), PchipInterpolator(times, jaw)(t)])
     port = _port(rng, config)
-    T = shaft_poses(wrist, port, PchipInterpolator(times, roll)(t))
+    T = shaft_frames(wrist, wrist - port, PchipInterpolator(times, roll)(t))
     return Trajectory(T, instrument.clamp_joints(joints), fps, port)
 
 
@@ -128,24 +129,6 @@ def _port(rng, config) -> np.ndarray:
     angle = rng.uniform(0, 2 * math.pi)
     r = rng.uniform(*config.port_distance)
     return np.array([r * math.cos(angle), r * math.sin(angle), rng.uniform(-0.04, 0.0)])
-
-
-def shaft_poses(wrist: np.ndarray, port: np.ndarray, roll: np.ndarray) -> np.ndarray:
-    """T_camera_shaft (N, 4, 4) with the shaft through `port`, origin at `wrist` (N, 3).
-
-    z_S points from the port to the wrist; roll turns x_S about z_S from the direction
-    perpendicular to both z_S and the optical axis (never parallel here: the port lies
-    outside the view).
-    """
-    z = wrist - port
-    z /= np.linalg.norm(z, axis=1, keepdims=True)
-    x_ref = np.cross(z, [0.0, 0.0, 1.0])
-    x_ref /= np.linalg.norm(x_ref, axis=1, keepdims=True)
-    y_ref = np.cross(z, x_ref)
-    x = np.cos(roll)[:, None] * x_ref + np.sin(roll)[:, None] * y_ref
-    T = np.tile(np.eye(4), (len(wrist), 1, 1))
-    T[:, :3, 0], T[:, :3, 1], T[:, :3, 2], T[:, :3, 3] = x, np.cross(z, x), z, wrist
-    return T
 
 
 def _tip_in_view(instrument, camera, trajectory, margin: float) -> bool:

@@ -9,6 +9,8 @@
     <global offwidth="1920" offheight="1080"/>
     <headlight ambient="0.15 0.15 0.15" diffuse="0.2 0.2 0.2" specular="0.1 0.1 0.1"/>
     <quality shadowsize="0"/>
+    <!-- The shaft passes close to the camera on its way to the port: clip near 0.35 mm. -->
+    <map znear="0.001" zfar="10"/>
   </visual>
 
   <worldbody>

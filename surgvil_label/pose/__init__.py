@@ -1,0 +1,1 @@
+"""Render-and-compare pose fitting, SE(3) helpers and depth calibration."""

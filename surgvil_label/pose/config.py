@@ -1,0 +1,42 @@
+"""Settings of the pose fit (light: no torch import)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Loss weights (the paper's defaults), schedule and views of the render-and-compare fit.
+
+    Translations are optimised in millimetres and rotations in radians, so the learning
+    rates are steps in those units.
+    """
+
+    ssim_weight: float = 0.5
+    dice_weight: float = 1.0
+    temporal_weight: float = 0.05
+    window: int = 8  # frames optimised together, coupled by the temporal term
+    iterations: int = 24  # Adam steps per window
+    first_iterations: int = 60  # per hypothesis kept on the first frame
+    hypotheses_kept: int = 4
+    crop_size: int = 80  # rendered wrist crop, pixels
+    frame_downscale: int = 8  # the whole-frame view, 1/8 of the video's size
+    softness: float = 0.7  # soft silhouette edge, rendered pixels
+    lr_translation_mm: float = 0.4
+    lr_rotation: float = 0.01
+    lr_joints: float = 0.03
+    min_tool_pixels: int = 150  # fewer observed tool pixels: the tool is absent
+    low_confidence: float = 0.5
+    device: str = "cpu"
+
+    def __post_init__(self):
+        for name in ("window", "iterations", "first_iterations", "hypotheses_kept", "crop_size", "frame_downscale"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"FitConfig.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("ssim_weight", "dice_weight", "temporal_weight"):
+            if not getattr(self, name) >= 0 or math.isinf(getattr(self, name)):
+                raise ValueError(f"FitConfig.{name} must be a finite weight >= 0, got {getattr(self, name)}")
+        if self.softness <= 0:
+            raise ValueError(f"FitConfig.softness must be > 0 pixels, got {self.softness}")

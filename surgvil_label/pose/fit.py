@@ -1,0 +1,119 @@
+"""Fitting an instrument to every frame of an episode.
+
+The first frame with a visible tool is found from hypotheses (`initial.py`); from then on
+frames go in windows, each frame starting from the last fitted pose moved on at the last
+velocity, and the window's frames are optimised together. Frames whose tool is absent are
+skipped (their pose is held and flagged), so they never pull on their neighbours.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+
+from surgvil_label.instruments import Instrument
+from surgvil_label.pose.config import FitConfig
+from surgvil_label.pose.initial import fit_first_frame
+from surgvil_label.pose.optimize import refine
+from surgvil_label.pose.quality import ABSENT, FrameFit, frame_fits
+from surgvil_label.pose.shaft import shaft_axis_from_mask
+from surgvil_label.pose.targets import FrameViews, build_targets, frame_intrinsics
+from surgvil_label.video import Camera
+
+Progress = Callable[[int, int], None]
+
+
+@dataclass
+class EpisodeFit:
+    frames: list[FrameFit] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def fit_episode(instrument: Instrument, camera: Camera, frames: Iterable[tuple[np.ndarray, np.ndarray]],
+                total: int, config: FitConfig = FitConfig(), progress: Progress | None = None) -> EpisodeFit:
+    """Fits every (rgb (H, W, 3) uint8, tool mask (H, W) bool) pair; `total` frames are expected."""
+    started = time.perf_counter()
+    tracker = _Tracker(instrument, camera, config)
+    result = EpisodeFit()
+    window: list[FrameViews] = []
+    for index, (rgb, tool) in enumerate(frames):
+        window.append(FrameViews(index, rgb, tool, config.frame_downscale))
+        if len(window) == config.window:
+            result.frames += tracker.fit_window(window)
+            window = []
+            if progress:
+                progress(len(result.frames), total)
+    if window:
+        result.frames += tracker.fit_window(window)
+    if progress:
+        progress(len(result.frames), total)
+    result.frames = _fill_leading(result.frames)
+    result.seconds = time.perf_counter() - started
+    return result
+
+
+def _fill_leading(frames: list) -> list[FrameFit]:
+    """Frames before the tool first appears hold its first pose, flagged absent."""
+    first = next((f for f in frames if f is not None), None)
+    if first is None:
+        raise ValueError("no frame shows the tool: check that the masks mark it with 1 (or 255)")
+    return [f if f is not None else replace(first, index=i, quality=dict.fromkeys(first.quality), confidence=0.0,
+                                            flags=[ABSENT]) for i, f in enumerate(frames)]
+
+
+class _Tracker:
+    """Carries the fitted motion from window to window."""
+
+    def __init__(self, instrument: Instrument, camera: Camera, config: FitConfig):
+        self.instrument, self.camera, self.config = instrument, camera, config
+        self.frame_K = frame_intrinsics(camera, config.frame_downscale)
+        self.history: list[tuple[torch.Tensor, torch.Tensor]] = []  # fitted (T_camera_shaft, joints)
+
+    def fit_window(self, views: list[FrameViews]) -> list[FrameFit]:
+        present = [v for v in views if v.tool_pixels >= self.config.min_tool_pixels]
+        if present and not self.history:
+            present = self._start(present)
+        solution = None
+        if present:
+            T0, q0 = self._predict(len(present))
+            tool = self.instrument.tool_pose(T0, q0).cpu().numpy()
+            targets = build_targets(present, tool, self.camera, self.frame_K, self.config.crop_size, self.config.device)
+            solution = refine(self.instrument, T0, q0, targets, self.config, self.config.iterations, self._anchors())
+            self.history += list(zip(solution.T_camera_shaft, solution.joints))
+            self.history = self.history[-3:]
+        return frame_fits(self.instrument, self.camera, views, present, solution, self.config)
+
+    def _start(self, present: list[FrameViews]) -> list[FrameViews]:
+        """Finds the first frame by hypotheses; returns the frames still to fit."""
+        for k, view in enumerate(present):
+            axis = shaft_axis_from_mask(view.tool, self.camera.K)
+            if axis is None:
+                continue
+            first = fit_first_frame(self.instrument, axis, view, self.camera, self.frame_K, self.config)
+            self.history = [(first.T_camera_shaft[0], first.joints[0])]
+            # The first frame is refined again inside its window, from its own solution.
+            self.history.append(self.history[0])
+            return present[k:]
+        return []
+
+    def _predict(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """n frames continuing the last fitted motion at constant velocity (pose and joints)."""
+        from kornia.geometry.liegroup import Se3
+
+        (T_prev, q_prev), (T_last, q_last) = self.history[-2], self.history[-1]
+        xi = Se3.log(Se3.from_matrix((torch.linalg.inv(T_prev) @ T_last)[None]))[0]
+        steps = torch.arange(1, n + 1, device=T_last.device, dtype=T_last.dtype)[:, None]
+        T = T_last @ Se3.exp(steps * xi).matrix()
+        q = q_last + steps * (q_last - q_prev)
+        return T, q
+
+    def _anchors(self) -> torch.Tensor | None:
+        if len(self.history) < 2:
+            return None
+        T = torch.stack([t for t, _ in self.history[-2:]])
+        q = torch.stack([q for _, q in self.history[-2:]])
+        return self.instrument.tool_pose(T, q)

@@ -1,0 +1,118 @@
+"""Render-and-compare refinement of a batch of frames with Adam.
+
+Each frame's shaft pose is its starting pose times exp(xi), xi in the shaft frame
+(millimetres, radians), so moving along the shaft and rolling about it are single
+coordinates. All frames of a window are one batch: one render per view per step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from surgvil_label.instruments import Instrument
+from surgvil_label.pose.config import FitConfig
+from surgvil_label.pose.losses import dice_loss, ssim_loss, temporal_loss
+
+
+@dataclass
+class Targets:
+    """Observed views of B frames, as tensors on the fit's device."""
+
+    crop_K: torch.Tensor  # (B, 3, 3) intrinsics of each frame's wrist crop
+    crop_mask: torch.Tensor  # (B, S, S) observed tool coverage in [0, 1]
+    crop_rgb: torch.Tensor  # (B, 3, S, S) observed colour in [0, 1]
+    frame_K: torch.Tensor  # (3, 3) intrinsics of the downscaled whole frame
+    frame_mask: torch.Tensor  # (B, h, w)
+
+
+@dataclass
+class Solution:
+    T_camera_shaft: torch.Tensor  # (B, 4, 4)
+    joints: torch.Tensor  # (B, 3)
+    loss: torch.Tensor  # (B,) final loss per frame
+    dice: torch.Tensor  # (B,) final 1 - Dice, both views summed
+    ssim: torch.Tensor  # (B,) final SSIM of the crop
+    iou: torch.Tensor  # (B,) IoU of the hard masks, the worse of the two views
+    coverage: torch.Tensor  # (B,) observed / rendered tool area in the whole-frame view
+
+
+def refine(instrument: Instrument, T0: torch.Tensor, joints0: torch.Tensor, targets: Targets, config: FitConfig,
+           iterations: int, anchors: torch.Tensor | None = None) -> Solution:
+    """Adam on the window's poses and joints from (T0 (B, 4, 4), joints0 (B, 3)).
+
+    `anchors` (A, 4, 4): the tool poses of the frames just before the window (already
+    fitted and fixed), so the temporal term continues across windows.
+    """
+    from kornia.geometry.liegroup import Se3
+
+    xi = torch.zeros(len(T0), 6, device=T0.device, dtype=T0.dtype, requires_grad=True)
+    joints = joints0.clone().requires_grad_(True)
+    low, high = _limits(instrument, T0)
+    optimizer = torch.optim.Adam([
+        {"params": [xi], "lr": 1.0},  # scaled per coordinate below
+        {"params": [joints], "lr": config.lr_joints},
+    ])
+    scale = torch.tensor([config.lr_translation_mm * 1e-3] * 3 + [config.lr_rotation] * 3, device=T0.device, dtype=T0.dtype)
+    for step in range(iterations + 1):
+        T = T0 @ Se3.exp(xi * scale).matrix()
+        q = torch.maximum(torch.minimum(joints, high), low)
+        terms = _loss_terms(instrument, T, q, targets, config, anchors)
+        if step == iterations:
+            break
+        optimizer.zero_grad()
+        terms["loss"].sum().backward()
+        optimizer.step()
+        for group in optimizer.param_groups:  # cosine decay: large steps first, settle at the end
+            group["lr"] = group.setdefault("initial_lr", group["lr"]) * 0.5 * (1 + np.cos(np.pi * (step + 1) / iterations))
+    return _solution(T.detach(), q.detach(), terms, targets)
+
+
+def _solution(T, q, terms: dict, targets: Targets) -> Solution:
+    with torch.no_grad():
+        iou = torch.minimum(_iou(terms["crop"].mask, targets.crop_mask), _iou(terms["frame"].mask, targets.frame_mask))
+        rendered = (terms["frame"].mask > 0.5).flatten(1).sum(1).clamp(min=1)
+        coverage = (targets.frame_mask > 0.5).flatten(1).sum(1) / rendered
+    return Solution(T, q, terms["loss"].detach(), terms["dice"].detach(), 1 - terms["ssim"].detach(), iou, coverage)
+
+
+def _iou(rendered: torch.Tensor, observed: torch.Tensor) -> torch.Tensor:
+    a, b = rendered > 0.5, observed > 0.5
+    union = (a | b).flatten(1).sum(1)
+    return (a & b).flatten(1).sum(1) / union.clamp(min=1)
+
+
+def evaluate(instrument: Instrument, T: torch.Tensor, joints: torch.Tensor, targets: Targets, config: FitConfig) -> dict:
+    """Loss terms per frame (B,) of given poses, without gradients."""
+    with torch.no_grad():
+        return _loss_terms(instrument, T, joints, targets, config, None)
+
+
+def _loss_terms(instrument, T, q, targets: Targets, config: FitConfig, anchors) -> dict:
+    from surgvil_label.render import render
+
+    size = targets.crop_mask.shape[-1]
+    crop = render(instrument, T, q, targets.crop_K, size, size, softness=config.softness, shade=config.ssim_weight > 0)
+    h, w = targets.frame_mask.shape[-2:]
+    frame = render(instrument, T, q, targets.frame_K, h, w, softness=config.softness, shade=False)
+    dice = dice_loss(crop.mask, targets.crop_mask) + dice_loss(frame.mask, targets.frame_mask)
+    loss = config.dice_weight * dice
+    ssim = torch.zeros_like(dice)
+    if config.ssim_weight > 0:
+        alpha = crop.mask[:, None]
+        composite = alpha * crop.image + (1 - alpha) * targets.crop_rgb
+        ssim = ssim_loss(composite, targets.crop_rgb)
+        loss = loss + config.ssim_weight * ssim
+    if config.temporal_weight > 0 and len(T) + (0 if anchors is None else len(anchors)) >= 3:
+        tool = instrument.tool_pose(T, q)
+        sequence = tool if anchors is None else torch.cat([anchors, tool])
+        temporal = temporal_loss(sequence)[-len(T):]  # the change of motion arriving at each frame
+        loss = loss + config.temporal_weight * torch.nn.functional.pad(temporal, (len(T) - len(temporal), 0))
+    return {"loss": loss, "dice": dice, "ssim": ssim, "crop": crop, "frame": frame}
+
+
+def _limits(instrument: Instrument, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    low, high = np.array([instrument.joint_limits[n] for n in ("pitch", "yaw", "jaw")]).T
+    return like.new_tensor(low), like.new_tensor(high)

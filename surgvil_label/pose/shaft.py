@@ -1,0 +1,190 @@
+"""The shaft's axis in 3D from one tool mask, in closed form.
+
+The shaft is a cylinder of known radius. Each of its two silhouette lines back-projects to
+a plane through the camera centre tangent to the cylinder, so the axis runs along the
+planes' intersection direction at distance r from both: depth included. Where the mask
+narrows from the shaft's width to the clevis's marks the end of the shaft tube, which
+fixes the position along the axis. Only roll and the wrist joints are left to search.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+SHAFT_RADIUS = 0.00415  # metres (8.3 mm shaft)
+TUBE_END = -0.0065  # z_S of the shaft tube's distal end, metres (the MJCF `shaft_tube`)
+MIN_SHAFT_PIXELS = 200
+
+
+@dataclass(frozen=True)
+class ShaftAxis:
+    """The shaft axis in the camera frame, metres: origin estimate and unit direction (distal)."""
+
+    origin: np.ndarray  # (3,) the shaft frame origin (pitch axis), z_S = 0
+    direction: np.ndarray  # (3,) z_S
+    edge_residual_px: float  # RMS distance of the edge points to their fitted lines
+
+
+def shaft_axis_from_mask(tool: np.ndarray, K: np.ndarray, radius: float = SHAFT_RADIUS) -> ShaftAxis | None:
+    """Fits the shaft axis to a boolean tool mask (H, W) seen through intrinsics K (3, 3).
+
+    Returns None when no elongated shaft can be found (tool absent or mostly hidden).
+    """
+    ridge = _ridge(tool)
+    if ridge is None:
+        return None
+    centre, along, half_width = ridge
+    distal = _distal_direction(tool, centre, along, half_width)
+    edges = _edge_lines(tool, centre, along, half_width, distal)
+    if edges is None:
+        return None
+    (line_a, line_b), residual = edges
+    axis = _axis_from_tangent_planes(line_a, line_b, K, centre, radius)
+    if axis is None:
+        return None
+    point, direction = axis
+    # z_S points distally: from where the shaft enters the image towards the wrist.
+    if np.dot(_project(point + 0.001 * direction, K) - _project(point, K), distal) < 0:
+        direction = -direction
+    tube_end_px = _tube_end(tool, centre, distal, half_width)
+    tube_end = _closest_point_on_axis(tube_end_px, K, point, direction)
+    return ShaftAxis(tube_end - TUBE_END * direction, direction, residual)
+
+
+def _ridge(tool: np.ndarray):
+    """Centre (2,), unit direction (2,) and half width (px) of the widest elongated part."""
+    if tool.sum() < MIN_SHAFT_PIXELS:
+        return None
+    dist = cv2.distanceTransform(np.pad(tool.astype(np.uint8), 1, constant_values=0), cv2.DIST_L2, 5)[1:-1, 1:-1]
+    # The image border cuts the shaft: measure thickness only away from it.
+    dist_inner = cv2.distanceTransform(tool.astype(np.uint8), cv2.DIST_L2, 5)
+    peak = float(dist.max())
+    ys, xs = np.nonzero((dist > 0.75 * peak) & (dist_inner > 0.75 * peak) | (dist > 0.85 * peak))
+    if len(xs) < 10 or peak < 2.0:
+        return None
+    points = np.stack([xs, ys], axis=1).astype(float)
+    centre = points.mean(axis=0)
+    _, values, axes = np.linalg.svd(points - centre, full_matrices=False)
+    if values[0] < 3 * max(values[1], 1e-6):
+        return None
+    return centre, axes[0], peak
+
+
+def _edge_lines(tool, centre, along, half_width, distal):
+    """Two image lines (a, b, c) with a x + b y + c = 0 along the shaft's silhouette.
+
+    Only contour points of the shaft tube count: between where it enters and a shaft width
+    short of its distal end, away from the image border.
+    """
+    contours, _ = cv2.findContours(tool.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    points = np.concatenate([c[:, 0, :] for c in contours]).astype(float)
+    h, w = tool.shape
+    inside = (points[:, 0] > 1) & (points[:, 0] < w - 2) & (points[:, 1] > 1) & (points[:, 1] < h - 2)
+    end = _tube_end(tool, centre, distal, half_width)
+    before_end = (points - end) @ distal < -2.0 * half_width
+    points = points[inside & before_end]
+    normal = np.array([-along[1], along[0]])
+    offset = (points - centre) @ normal
+    near_edge = np.abs(np.abs(offset) - half_width) < 0.3 * half_width + 2.0
+    lines, residuals = [], []
+    for side in (1, -1):
+        side_points = points[near_edge & (np.sign(offset) == side)]
+        if len(side_points) < 20:
+            return None
+        # Contour pixels are the outermost inside pixels: the true edge is half a pixel out.
+        line, residual = _fit_line(side_points + 0.5 * side * normal)
+        lines.append(line)
+        residuals.append(residual)
+    return tuple(lines), float(np.sqrt(np.mean(np.square(residuals))))
+
+
+def _fit_line(points: np.ndarray, rounds: int = 3):
+    """Total least squares with trimming of the points furthest from the line."""
+    keep = np.ones(len(points), bool)
+    for _ in range(rounds):
+        centre = points[keep].mean(axis=0)
+        _, _, axes = np.linalg.svd(points[keep] - centre, full_matrices=False)
+        normal = axes[1]
+        distance = np.abs((points - centre) @ normal)
+        keep = distance <= max(np.percentile(distance[keep], 90), 0.75)
+    residual = float(np.sqrt(np.mean(distance[keep] ** 2)))
+    return np.array([normal[0], normal[1], -normal @ centre]), residual
+
+
+def _axis_from_tangent_planes(line_a, line_b, K, centre_px, radius):
+    """The axis point nearest the camera and its unit direction, camera frame."""
+    normals = []
+    inside_ray = np.linalg.solve(K, [centre_px[0], centre_px[1], 1.0])
+    for line in (line_a, line_b):
+        n = K.T @ line  # the plane through the camera centre and the image line
+        n /= np.linalg.norm(n)
+        normals.append(n if n @ inside_ray > 0 else -n)  # the shaft lies on the positive side
+    n1, n2 = normals
+    direction = np.cross(n1, n2)
+    if np.linalg.norm(direction) < 1e-6:
+        return None
+    direction /= np.linalg.norm(direction)
+    gram = np.array([[n1 @ n1, n1 @ n2], [n2 @ n1, n2 @ n2]])
+    alpha, beta = np.linalg.solve(gram, [radius, radius])
+    point = alpha * n1 + beta * n2
+    if point[2] <= 0:
+        return None
+    return point, direction
+
+
+def _distal_direction(tool, centre, along, half_width) -> np.ndarray:
+    """+-along, whichever leads from the shaft to the wrist.
+
+    Past the end of the wide shaft, the wrist side goes on as the narrower clevis and
+    jaws; the other end stops at the image border or at whatever hides the shaft there.
+    """
+    beyond = {}
+    for sign in (1.0, -1.0):
+        end = _tube_end(tool, centre, sign * along, half_width)
+        beyond[sign] = _width(tool, end + sign * 0.5 * half_width * along, along, half_width)
+    return along if beyond[1.0] >= beyond[-1.0] else -along
+
+
+def _width(tool, point, along, half_width) -> int:
+    """Tool pixels on the cross-section through `point`, perpendicular to `along`."""
+    h, w = tool.shape
+    normal = np.array([-along[1], along[0]])
+    across = np.arange(-1.6 * half_width, 1.6 * half_width + 1)
+    u, v = np.round(point + across[:, None] * normal).astype(int).T
+    valid = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    return int(tool[v[valid], u[valid]].sum())
+
+
+def _tube_end(tool, centre, distal, half_width) -> np.ndarray:
+    """The point on the centre line, walking along `distal`, where the mask narrows below the tube."""
+    h, w = tool.shape
+    p, widest = centre, 0
+    for step in range(2 * max(h, w)):
+        p = centre + step * distal
+        if not (0 <= p[0] < w and 0 <= p[1] < h):
+            break
+        width = _width(tool, p, distal, half_width)
+        # Compare with the width just before: perspective narrows the shaft along its length.
+        widest = max(0.97 * widest, width) if step % 4 == 0 else max(widest, 0)
+        if width < 0.92 * widest and width < 0.95 * 2 * half_width:
+            return p
+    return p
+
+
+def _closest_point_on_axis(pixel, K, point, direction) -> np.ndarray:
+    """The point on the 3D axis closest to the ray through `pixel`."""
+    ray = np.linalg.solve(K, [pixel[0], pixel[1], 1.0])
+    ray /= np.linalg.norm(ray)
+    # Minimise |t ray - (point + s direction)| over s and t.
+    A = np.array([[1.0, -ray @ direction], [ray @ direction, -1.0]])
+    rhs = np.array([ray @ point, direction @ point])
+    t, s = np.linalg.solve(A, rhs)
+    return point + s * direction
+
+
+def _project(p, K) -> np.ndarray:
+    q = K @ p
+    return q[:2] / q[2]

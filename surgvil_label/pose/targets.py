@@ -1,0 +1,53 @@
+"""Observed views of frames, prepared for the optimiser."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from surgvil_label.pose.optimize import Targets
+from surgvil_label.pose.views import downscale, wrist_window
+from surgvil_label.video import Camera
+
+
+class FrameViews:
+    """One frame's observations: the tool mask and colours, and their whole-frame view."""
+
+    def __init__(self, index: int, rgb: np.ndarray, tool: np.ndarray, downscale_factor: int):
+        self.index, self.rgb, self.tool = index, rgb, tool
+        self.tool_pixels = int(tool.sum())
+        h, w = tool.shape
+        f = downscale_factor
+        self.frame_mask = downscale(tool[: h // f * f, : w // f * f].astype(np.float32), f)
+
+
+def frame_intrinsics(camera: Camera, factor: int) -> np.ndarray:
+    """K of the whole frame downscaled by an integer factor (pixel centres stay centred)."""
+    from surgvil_label.render import crop_intrinsics
+
+    h, w = camera.height // factor, camera.width // factor
+    box = (-0.5, -0.5, w * factor - 0.5, h * factor - 0.5)
+    return crop_intrinsics(torch.as_tensor(camera.K), torch.tensor(box, dtype=torch.float64), h, w)[0].numpy()
+
+
+def build_targets(views: list[FrameViews], T_camera_tool: np.ndarray, camera: Camera, frame_K: np.ndarray,
+                  size: int, device: str, dtype=torch.float32) -> Targets:
+    """Targets for frames whose wrist crops are placed around the given tool poses (B, 4, 4)."""
+    from surgvil_label.render import crop_intrinsics
+
+    windows = [wrist_window(T[:3, 3], T[:3, 2], camera.K) for T in T_camera_tool]
+    boxes = torch.tensor([w.box() for w in windows], dtype=torch.float64)
+    crop_K = crop_intrinsics(torch.as_tensor(camera.K), boxes, size, size)
+    crop_mask = np.stack([w.sample(v.tool.astype(np.float32), size) for w, v in zip(windows, views)])
+    crop_rgb = np.stack([w.sample(v.rgb, size) for w, v in zip(windows, views)]).astype(np.float32) / 255.0
+
+    def tensor(a):
+        return torch.as_tensor(np.ascontiguousarray(a), device=device, dtype=dtype)
+
+    return Targets(
+        crop_K=tensor(crop_K.numpy()),
+        crop_mask=tensor(crop_mask),
+        crop_rgb=tensor(crop_rgb.transpose(0, 3, 1, 2)),
+        frame_K=tensor(frame_K),
+        frame_mask=tensor(np.stack([v.frame_mask for v in views])),
+    )
