@@ -17,6 +17,7 @@ import torch
 
 from surgvil_label.instruments import Instrument
 from surgvil_label.pose.config import FitConfig
+from surgvil_label.pose.frames import roll_of, shaft_frames
 from surgvil_label.pose.initial import fit_first_frame
 from surgvil_label.pose.optimize import refine
 from surgvil_label.pose.quality import ABSENT, FrameFit, frame_fits
@@ -80,6 +81,7 @@ class _Tracker:
         solution = None
         if present:
             T0, q0 = self._predict(len(present))
+            T0 = self._onto_shaft_axes(present, T0)
             tool = self.instrument.tool_pose(T0, q0).cpu().numpy()
             targets = build_targets(present, tool, self.camera, self.frame_K, self.config.crop_size, self.config.device)
             solution = refine(self.instrument, T0, q0, targets, self.config, self.config.iterations, self._anchors())
@@ -105,11 +107,25 @@ class _Tracker:
         from kornia.geometry.liegroup import Se3
 
         (T_prev, q_prev), (T_last, q_last) = self.history[-2], self.history[-1]
-        xi = Se3.log(Se3.from_matrix((torch.linalg.inv(T_prev) @ T_last)[None]))[0]
-        steps = torch.arange(1, n + 1, device=T_last.device, dtype=T_last.dtype)[:, None]
-        T = T_last @ Se3.exp(steps * xi).matrix()
-        q = q_last + steps * (q_last - q_prev)
-        return T, q
+        with torch.no_grad():  # kornia's Se3 keeps its translation as a Parameter
+            xi = Se3.log(Se3.from_matrix((torch.linalg.inv(T_prev) @ T_last)[None]))[0]
+            steps = torch.arange(1, n + 1, device=T_last.device, dtype=T_last.dtype)[:, None]
+            T = T_last @ Se3.exp(steps * xi).matrix()
+            q = q_last + steps * (q_last - q_prev)
+        return T.detach(), q.detach()
+
+    def _onto_shaft_axes(self, views: list[FrameViews], T0: torch.Tensor) -> torch.Tensor:
+        """Each frame's predicted shaft pose moved onto the shaft axis its own mask shows.
+
+        The closed-form axis is good to a fraction of a millimetre and a degree, far
+        better than a prediction across a fast move; roll is kept from the prediction.
+        """
+        T = T0.cpu().numpy().astype(float)
+        for k, view in enumerate(views):
+            axis = shaft_axis_from_mask(view.tool, self.camera.K)
+            if axis is not None and axis.direction @ T[k, :3, 2] > 0.9:
+                T[k] = shaft_frames(axis.origin[None], axis.direction[None], roll_of(T[k : k + 1]))[0]
+        return torch.as_tensor(T, device=T0.device, dtype=T0.dtype)
 
     def _anchors(self) -> torch.Tensor | None:
         if len(self.history) < 2:

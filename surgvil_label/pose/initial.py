@@ -16,14 +16,15 @@ import torch
 from surgvil_label.instruments import Instrument
 from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.frames import shaft_frames
-from surgvil_label.pose.optimize import Solution, evaluate, refine
+from surgvil_label.pose.optimize import Solution, refine
 from surgvil_label.pose.shaft import ShaftAxis
 from surgvil_label.pose.targets import FrameViews, build_targets
 from surgvil_label.video import Camera
 
-ROLLS = np.radians(np.arange(0, 360, 30))
-WRIST = np.radians([-45.0, 0.0, 45.0])
-JAW_FRACTIONS = (0.1, 0.6)
+ROLLS = np.radians(np.arange(0, 360, 15))
+WRIST = np.radians([-50.0, -25.0, 0.0, 25.0, 50.0])
+JAW_FRACTIONS = (0.05, 0.3, 0.6)
+CHUNK = 100
 
 
 def hypotheses(instrument: Instrument, axis: ShaftAxis) -> tuple[np.ndarray, np.ndarray]:
@@ -40,26 +41,33 @@ def fit_first_frame(instrument: Instrument, axis: ShaftAxis, view: FrameViews, c
                     config: FitConfig) -> Solution:
     """The best pose of one frame over the hypotheses, refined."""
     T, joints = hypotheses(instrument, axis)
-    dtype = torch.float32
-    T_t = torch.as_tensor(T, device=config.device, dtype=dtype)
-    q_t = torch.as_tensor(joints, device=config.device, dtype=dtype)
-    tool = instrument.tool_pose(T_t[:1], q_t[:1]).cpu().numpy()
-    # One crop for every hypothesis: centred on the wrist as the axis places it.
-    targets = build_targets([view], tool, camera, frame_K, config.crop_size // 2, config.device, dtype)
-    coarse = FitConfig(**{**config.__dict__, "ssim_weight": 0.0, "temporal_weight": 0.0})
-    scores = []
-    for chunk in range(0, len(T), 64):
-        part = slice(chunk, chunk + 64)
-        n = len(T_t[part])
-        expanded = _repeat(targets, n)
-        scores.append(evaluate(instrument, T_t[part], q_t[part], expanded, coarse)["dice"])
-    best = torch.argsort(torch.cat(scores))[: config.hypotheses_kept]
-    full = build_targets([view] * len(best), instrument.tool_pose(T_t[best], q_t[best]).cpu().numpy(), camera, frame_K,
-                         config.crop_size, config.device, dtype)
+    T_t = torch.as_tensor(T, device=config.device, dtype=torch.float32)
+    q_t = torch.as_tensor(joints, device=config.device, dtype=torch.float32)
+    # One crop for every hypothesis, around the wrist where the axis puts it.
+    straight = np.eye(4)
+    straight[:3, 2], straight[:3, 3] = axis.direction, axis.origin
+    targets = build_targets([view], straight[None], camera, frame_K, config.crop_size, config.device)
+    scores = torch.cat([_crop_dice(instrument, T_t[i : i + CHUNK], q_t[i : i + CHUNK], targets, config)
+                        for i in range(0, len(T), CHUNK)])
+    # Coarse Dice barely tells the basins apart: refine many briefly, then the best few fully.
     first = FitConfig(**{**config.__dict__, "temporal_weight": 0.0})
-    solution = refine(instrument, T_t[best], q_t[best], full, first, config.first_iterations)
+    best = torch.argsort(scores)[: 4 * config.hypotheses_kept]
+    brief = refine(instrument, T_t[best], q_t[best], _repeat(targets, len(best)), first, config.first_iterations // 4)
+    best = torch.argsort(brief.loss)[: config.hypotheses_kept]
+    solution = refine(instrument, brief.T_camera_shaft[best], brief.joints[best], _repeat(targets, len(best)), first,
+                      config.first_iterations)
     k = int(torch.argmin(solution.loss))
     return Solution(*(getattr(solution, f.name)[k : k + 1] for f in fields(Solution)))
+
+
+def _crop_dice(instrument, T, q, targets, config) -> torch.Tensor:
+    from surgvil_label.pose.losses import dice_loss
+    from surgvil_label.render import render
+
+    size = targets.crop_mask.shape[-1]
+    with torch.no_grad():
+        crop = render(instrument, T, q, targets.crop_K[0], size, size, softness=config.softness, shade=False)
+    return dice_loss(crop.mask, targets.crop_mask.expand(len(T), size, size))
 
 
 def _repeat(targets, n):

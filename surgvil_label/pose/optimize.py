@@ -63,7 +63,9 @@ def refine(instrument: Instrument, T0: torch.Tensor, joints0: torch.Tensor, targ
         if step == iterations:
             break
         optimizer.zero_grad()
-        terms["loss"].sum().backward()
+        terms["loss"].nan_to_num(nan=0.0).sum().backward()
+        for p in (xi, joints):  # a degenerate pixel must not end the fit
+            p.grad.nan_to_num_(nan=0.0, posinf=0.0, neginf=0.0)
         optimizer.step()
         for group in optimizer.param_groups:  # cosine decay: large steps first, settle at the end
             group["lr"] = group.setdefault("initial_lr", group["lr"]) * 0.5 * (1 + np.cos(np.pi * (step + 1) / iterations))
@@ -102,7 +104,7 @@ def _loss_terms(instrument, T, q, targets: Targets, config: FitConfig, anchors) 
     ssim = torch.zeros_like(dice)
     if config.ssim_weight > 0:
         alpha = crop.mask[:, None]
-        composite = alpha * crop.image + (1 - alpha) * targets.crop_rgb
+        composite = alpha * _match_colour(crop.image, alpha, targets.crop_rgb) + (1 - alpha) * targets.crop_rgb
         ssim = ssim_loss(composite, targets.crop_rgb)
         loss = loss + config.ssim_weight * ssim
     if config.temporal_weight > 0 and len(T) + (0 if anchors is None else len(anchors)) >= 3:
@@ -111,6 +113,18 @@ def _loss_terms(instrument, T, q, targets: Targets, config: FitConfig, anchors) 
         temporal = temporal_loss(sequence)[-len(T):]  # the change of motion arriving at each frame
         loss = loss + config.temporal_weight * torch.nn.functional.pad(temporal, (len(T) - len(temporal), 0))
     return {"loss": loss, "dice": dice, "ssim": ssim, "crop": crop, "frame": frame}
+
+
+def _match_colour(image: torch.Tensor, alpha: torch.Tensor, observed: torch.Tensor) -> torch.Tensor:
+    """The shaded model scaled per channel to the observed tool's mean colour.
+
+    The model's materials are nominal, the video's light, haze and white balance are not:
+    matching the mean leaves SSIM to compare structure (edges and shading), not the tint.
+    """
+    with torch.no_grad():
+        weight = alpha * (image.sum(1, keepdim=True) > 0)
+        gain = (weight * observed).sum((2, 3)) / (weight * image).sum((2, 3)).clamp(min=1e-6)
+    return (image * gain[..., None, None].clamp(0.1, 10.0)).clamp(0.0, 1.0)
 
 
 def _limits(instrument: Instrument, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

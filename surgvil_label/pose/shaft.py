@@ -16,6 +16,9 @@ import numpy as np
 
 SHAFT_RADIUS = 0.00415  # metres (8.3 mm shaft)
 TUBE_END = -0.0065  # z_S of the shaft tube's distal end, metres (the MJCF `shaft_tube`)
+# The tube's end face is a disc seen obliquely: its ellipse keeps the mask at full width a
+# little past the end. Measured on synthetic episodes: ~2 mm (median) further distal.
+NARROWING_PAST_END = 0.002
 MIN_SHAFT_PIXELS = 200
 
 
@@ -51,7 +54,7 @@ def shaft_axis_from_mask(tool: np.ndarray, K: np.ndarray, radius: float = SHAFT_
         direction = -direction
     tube_end_px = _tube_end(tool, centre, distal, half_width)
     tube_end = _closest_point_on_axis(tube_end_px, K, point, direction)
-    return ShaftAxis(tube_end - TUBE_END * direction, direction, residual)
+    return ShaftAxis(tube_end - (TUBE_END + NARROWING_PAST_END) * direction, direction, residual)
 
 
 def _ridge(tool: np.ndarray):
@@ -141,10 +144,13 @@ def _distal_direction(tool, centre, along, half_width) -> np.ndarray:
     Past the end of the wide shaft, the wrist side goes on as the narrower clevis and
     jaws; the other end stops at the image border or at whatever hides the shaft there.
     """
+    h, w = tool.shape
     beyond = {}
     for sign in (1.0, -1.0):
         end = _tube_end(tool, centre, sign * along, half_width)
-        beyond[sign] = _width(tool, end + sign * 0.5 * half_width * along, along, half_width)
+        past = end + sign * 0.5 * half_width * along
+        inside = 0 <= past[0] < w and 0 <= past[1] < h
+        beyond[sign] = _width(tool, past, along, half_width) if inside else -1  # the border: where it enters
     return along if beyond[1.0] >= beyond[-1.0] else -along
 
 

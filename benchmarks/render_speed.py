@@ -1,0 +1,77 @@
+"""Speed of the differentiable renderer (surgvil_label.render) on this machine's CPU.
+
+    python benchmarks/render_speed.py [--repeats 10] [--threads N]
+
+Prints, per instrument, batch size and window size, the median milliseconds of one
+forward pass (inputs requiring grad, as in fitting) and of forward + backward of
+mask.mean(). The instrument sits 8 cm in front of the camera and the window is a crop
+around its wrist, as the fitting renders it.
+"""
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from surgvil_label.instruments import load_instrument
+from surgvil_label.render import crop_intrinsics, render
+
+BATCHES = (1, 8)
+SIZES = (64, 96, 128, 256)
+FULL_K = torch.tensor([[816.0, 0.0, 479.5], [0.0, 816.0, 269.5], [0.0, 0.0, 1.0]])
+
+
+def configurations(batch: int) -> tuple[torch.Tensor, torch.Tensor]:
+    rng = np.random.default_rng(0)
+    T = np.tile(np.eye(4), (batch, 1, 1))
+    T[:, :3, :3] = Rotation.from_euler("xyz", rng.uniform(-0.6, 0.6, (batch, 3))).as_matrix() @ Rotation.from_euler("x", 2.2).as_matrix()
+    T[:, :3, 3] = [0.0, 0.0, 0.08]
+    joints = np.tile([0.3, -0.2, 0.6], (batch, 1))
+    return torch.tensor(T, dtype=torch.float32), torch.tensor(joints, dtype=torch.float32)
+
+
+def median_ms(fn, repeats: int) -> float:
+    fn()  # warm-up: caches, allocator
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return 1e3 * statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--threads", type=int, default=None)
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    print(f"render speed, torch {torch.__version__}, {torch.get_num_threads()} threads, float32, median of {args.repeats}")
+    print(f"{'instrument':10s} {'B':>3s} {'size':>9s} {'forward ms':>11s} {'fwd+bwd ms':>11s} {'fwd+bwd per image':>18s}")
+    # A 4 cm square around the wrist at 8 cm: the crop the fitting renders.
+    box = torch.tensor([479.5 - 200.0, 269.5 - 200.0, 479.5 + 200.0, 269.5 + 200.0])
+    for name in ("lnd", "mcs"):
+        instrument = load_instrument(name)
+        for batch in BATCHES:
+            T, joints = configurations(batch)
+            T.requires_grad_(True)
+            joints.requires_grad_(True)
+            for size in SIZES:
+                K = crop_intrinsics(FULL_K, box, size, size)[0]
+
+                def forward():
+                    return render(instrument, T, joints, K, size, size)
+
+                def forward_backward():
+                    forward().mask.mean().backward()
+
+                fwd, both = median_ms(forward, args.repeats), median_ms(forward_backward, args.repeats)
+                print(f"{name:10s} {batch:3d} {size:4d}x{size:<4d} {fwd:11.1f} {both:11.1f} {both / batch:15.2f} ms")
+
+
+if __name__ == "__main__":
+    main()

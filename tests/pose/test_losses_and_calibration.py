@@ -1,0 +1,55 @@
+import numpy as np
+import torch
+
+from surgvil_label.pose.accuracy import pose_errors
+from surgvil_label.pose.calibration import DepthCalibration, fit_depth_calibration
+from surgvil_label.pose.losses import dice_loss, ssim_loss, temporal_loss
+
+
+def test_dice_loss_is_zero_for_a_match_and_one_for_disjoint_masks():
+    a = torch.zeros(2, 8, 8)
+    a[:, 2:6, 2:6] = 1
+    b = torch.zeros(2, 8, 8)
+    b[:, 6:, 6:] = 1
+    assert torch.allclose(dice_loss(a, a, eps=0.0), torch.zeros(2))
+    assert torch.allclose(dice_loss(a, b, eps=0.0), torch.ones(2))
+
+
+def test_ssim_loss_zero_for_identical_images():
+    image = torch.rand(1, 3, 16, 16)
+    assert ssim_loss(image, image).item() < 1e-4
+    assert ssim_loss(image, torch.rand(1, 3, 16, 16)).item() > 0.5
+
+
+def test_temporal_loss_penalises_acceleration_not_velocity():
+    steady = torch.eye(4).repeat(5, 1, 1)
+    steady[:, 0, 3] = torch.arange(5) * 0.002
+    jerky = steady.clone()
+    jerky[2, 0, 3] += 0.003
+    assert temporal_loss(steady).max() < 1e-5
+    assert temporal_loss(jerky).max() > 2e-3
+
+
+def test_depth_calibration_recovers_an_affine_map_and_keeps_the_projection():
+    z_est = np.linspace(0.06, 0.14, 20)
+    calibration, report = fit_depth_calibration(z_est, 1.05 * z_est - 0.002)
+    assert abs(calibration.a - 1.05) < 1e-9 and abs(calibration.b + 0.002) < 1e-9
+    assert report["rmse_after_m"] < 1e-9 < report["rmse_before_m"]
+    tool = np.eye(4)
+    tool[:3, 3] = [0.01, -0.02, 0.1]
+    shaft, moved = DepthCalibration(1.1, 0.0).apply(tool.copy(), tool)
+    assert abs(moved[2, 3] - 0.11) < 1e-12
+    np.testing.assert_allclose(moved[:2, 3] / moved[2, 3], tool[:2, 3] / tool[2, 3])
+    np.testing.assert_allclose(shaft[:3, 3], moved[:3, 3])
+
+
+def test_pose_errors_count_the_needle_driver_symmetry():
+    def doc(instrument, R):
+        T = np.eye(4)
+        T[:3, :3] = R
+        frame = {"T_camera_tool": T.tolist(), "tip_camera": [0, 0, 0.1], "joints": {"jaw": 0.2}}
+        return {"instrument": instrument, "frames": [frame] * 3}
+
+    half_turn = np.diag([-1.0, -1.0, 1.0])
+    assert pose_errors(doc("lnd", half_turn), doc("lnd", np.eye(3)))["rotation_deg"].max() < 1e-6
+    assert pose_errors(doc("mcs", half_turn), doc("mcs", np.eye(3)))["rotation_deg"].min() > 179

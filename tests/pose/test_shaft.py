@@ -1,0 +1,45 @@
+import json
+
+import cv2
+import numpy as np
+
+from surgvil_label.pose.frames import roll_of, shaft_frames
+from surgvil_label.pose.shaft import shaft_axis_from_mask
+from surgvil_label.video import Camera
+
+
+def test_shaft_axis_from_masks_matches_ground_truth(synth_episode):
+    angles, offsets, along = [], [], []
+    for seed in (9, 10, 11):
+        episode = synth_episode(frames=6, width=960, height=540, seed=seed, instrument=("lnd", "mcs")[seed % 2])
+        gt = json.loads((episode / "gt.json").read_text())
+        camera = Camera.load(episode / "camera.json")
+        for frame in gt["frames"]:
+            tool = cv2.imread(str(episode / "masks" / f"{frame['index']:06d}.png"), cv2.IMREAD_GRAYSCALE) == 1
+            axis = shaft_axis_from_mask(tool, camera.K)
+            assert axis is not None
+            T = np.array(frame["T_camera_shaft"])
+            angles.append(np.degrees(np.arccos(np.clip(axis.direction @ T[:3, 2], -1, 1))))
+            d = axis.origin - T[:3, 3]
+            along.append(abs(d @ T[:3, 2]))
+            offsets.append(np.linalg.norm(d - (d @ T[:3, 2]) * T[:3, 2]))
+    assert np.median(angles) < 3.0
+    assert np.median(offsets) < 0.002
+    assert np.median(along) < 0.003
+
+
+def test_no_axis_without_a_shaft():
+    K = Camera.from_fov(320, 180).K
+    assert shaft_axis_from_mask(np.zeros((180, 320), bool), K) is None
+    blob = np.zeros((180, 320), np.uint8)
+    cv2.circle(blob, (160, 90), 30, 1, -1)
+    assert shaft_axis_from_mask(blob.astype(bool), K) is None  # round, not elongated
+
+
+def test_roll_round_trip():
+    rng = np.random.default_rng(0)
+    direction = rng.normal(size=(20, 3)) + [0, 0, 2]
+    roll = rng.uniform(-np.pi, np.pi, 20)
+    T = shaft_frames(rng.normal(size=(20, 3)), direction, roll)
+    np.testing.assert_allclose(roll_of(T), roll, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(T[:, :3, :3]), 1.0, atol=1e-12)

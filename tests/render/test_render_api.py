@@ -1,0 +1,163 @@
+"""The renderer's contract: shapes and errors, crops, dtype/device, gradients."""
+
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from surgvil_label.instruments import load_instrument
+from surgvil_label.render import Rendering, crop_intrinsics, render
+
+K_FULL = torch.tensor([[110.0, 0.0, 31.5], [0.0, 110.0, 23.5], [0.0, 0.0, 1.0]])
+H, W = 48, 64
+
+
+def pose(dtype=torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
+    """The wrist 8 cm ahead on the optical axis, the shaft coming in from the lower left."""
+    c, s = math.cos(2.0), math.sin(2.0)
+    R = torch.tensor([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]) @ torch.tensor([[0.8, 0.0, 0.6], [0.0, 1.0, 0.0], [-0.6, 0.0, 0.8]])
+    T = torch.eye(4)
+    T[:3, :3], T[:3, 3] = R, torch.tensor([0.0, 0.0, 0.08])
+    return T[None].to(dtype), torch.tensor([[0.4, -0.3, 0.7]], dtype=dtype)
+
+
+def test_outputs_have_documented_shapes_and_ranges():
+    T, joints = pose()
+    out = render(load_instrument("lnd"), T.repeat(2, 1, 1), joints.repeat(2, 1), K_FULL, H, W)
+    assert isinstance(out, Rendering)
+    assert out.mask.shape == out.depth.shape == out.signed_distance.shape == (2, H, W)
+    assert out.image.shape == (2, 3, H, W)
+    assert 0.0 <= out.mask.min() and out.mask.max() <= 1.0 and 0.0 <= out.image.min() and out.image.max() <= 1.0
+    inside = out.signed_distance < 0
+    assert 0.05 < inside.float().mean() < 0.9
+    assert torch.equal(inside, out.depth > 0)  # the sign is exactly "the ray hits"
+    assert ((out.depth[inside] > 0.05) & (out.depth[inside] < 0.3)).all()
+    assert (out.image.sum(1)[~inside] == 0).all() and (out.image.sum(1)[inside] > 0).all()
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_output_follows_input_dtype(dtype):
+    T, joints = pose(dtype)
+    out = render(load_instrument("mcs"), T, joints, K_FULL, 8, 8)
+    assert {out.mask.dtype, out.depth.dtype, out.image.dtype, out.signed_distance.dtype} == {dtype}
+
+
+def test_native_crop_equals_slice_of_full_render():
+    T, joints = pose()
+    instrument = load_instrument("lnd")
+    full = render(instrument, T, joints, K_FULL, H, W)
+    j0, i0, j1, i1 = 10, 8, 50, 38
+    K = crop_intrinsics(K_FULL, torch.tensor([j0 - 0.5, i0 - 0.5, j1 - 0.5, i1 - 0.5]), i1 - i0, j1 - j0)
+    crop = render(instrument, T, joints, K, i1 - i0, j1 - j0)
+    for name in ("mask", "depth", "signed_distance"):
+        torch.testing.assert_close(getattr(crop, name), getattr(full, name)[:, i0:i1, j0:j1], atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(crop.image, full.image[:, :, i0:i1, j0:j1], atol=1e-4, rtol=1e-4)
+
+
+def test_upsampled_crop_equals_resampled_full_render():
+    """A 3x crop equals the same window cut from a 3x render of the whole frame, and the
+    bilinear resampling of the native full render."""
+    T, joints = pose()
+    instrument = load_instrument("lnd")
+    s, j0, i0, j1, i1 = 3, 16, 12, 40, 36
+    whole = crop_intrinsics(K_FULL, torch.tensor([-0.5, -0.5, W - 0.5, H - 0.5]), s * H, s * W)
+    big = render(instrument, T, joints, whole, s * H, s * W)
+    box = torch.tensor([j0 - 0.5, i0 - 0.5, j1 - 0.5, i1 - 0.5])
+    crop = render(instrument, T, joints, crop_intrinsics(K_FULL, box, s * (i1 - i0), s * (j1 - j0)), s * (i1 - i0), s * (j1 - j0))
+    torch.testing.assert_close(crop.signed_distance, big.signed_distance[:, s * i0 : s * i1, s * j0 : s * j1], atol=2e-3, rtol=1e-4)
+    torch.testing.assert_close(crop.depth, big.depth[:, s * i0 : s * i1, s * j0 : s * j1], atol=1e-5, rtol=1e-5)
+
+    full = render(instrument, T, joints, K_FULL, H, W)
+    # Centres of the crop's pixels in full-image coordinates, as grid_sample's [-1, 1].
+    u = box[0] + (torch.arange(s * (j1 - j0)) + 0.5) / s
+    v = box[1] + (torch.arange(s * (i1 - i0)) + 0.5) / s
+    grid = torch.stack(torch.meshgrid((v + 0.5) / H * 2 - 1, (u + 0.5) / W * 2 - 1, indexing="ij")[::-1], -1)
+    resampled = F.grid_sample(full.signed_distance[:, None], grid[None], align_corners=False)[:, 0] * s
+    error = (resampled - crop.signed_distance).abs()
+    print(f"\n3x crop vs bilinear resampling of the full render: signed distance |err| median {error.median():.3f} px")
+    assert error.median() < 0.1
+    agree = ((resampled < 0) == (crop.signed_distance < 0)).float().mean()
+    assert agree > 0.98
+
+
+def test_crop_intrinsics_of_the_whole_image_is_identity_and_batches():
+    K = crop_intrinsics(K_FULL, torch.tensor([-0.5, -0.5, W - 0.5, H - 0.5]), H, W)
+    torch.testing.assert_close(K[0], K_FULL)
+    boxes = torch.tensor([[-0.5, -0.5, W - 0.5, H - 0.5], [9.5, 4.5, 19.5, 14.5]])
+    K2 = crop_intrinsics(K_FULL, boxes, 20, 20)
+    assert K2.shape == (2, 3, 3)
+    torch.testing.assert_close(K2[1], torch.tensor([[220.0, 0.0, (31.5 - 9.5) * 2 - 0.5], [0.0, 220.0, (23.5 - 4.5) * 2 - 0.5], [0.0, 0.0, 1.0]]))
+
+
+@pytest.mark.parametrize(
+    ("T_shape", "joints_shape", "K_shape", "message"),
+    [
+        ((4, 4), (1, 3), (3, 3), r"T_camera_shaft must be \(B, 4, 4\), got \(4, 4\)"),
+        ((2, 4, 4), (1, 3), (3, 3), r"joints must be \(B, 3\) = \(pitch, yaw, jaw\) with B=2, got \(1, 3\)"),
+        ((2, 4, 4), (2, 3), (3, 3, 3), r"K must be \(3, 3\) or \(B, 3, 3\) with B=2, got \(3, 3, 3\)"),
+        ((1, 4, 4), (1, 2), (3, 3), r"joints must be \(B, 3\)"),
+    ],
+)
+def test_wrong_shapes_raise_value_error(T_shape, joints_shape, K_shape, message):
+    T = torch.eye(4).expand(*T_shape) if len(T_shape) == 3 else torch.eye(4)
+    with pytest.raises(ValueError, match=message):
+        render(load_instrument("lnd"), T, torch.zeros(joints_shape), torch.eye(3).expand(K_shape), 8, 8)
+
+
+def test_bad_sizes_raise_value_error():
+    T, joints = pose()
+    with pytest.raises(ValueError, match="height and width must be positive"):
+        render(load_instrument("lnd"), T, joints, K_FULL, 0, 8)
+    with pytest.raises(ValueError, match="softness must be > 0"):
+        render(load_instrument("lnd"), T, joints, K_FULL, 8, 8, softness=0.0)
+    with pytest.raises(ValueError, match=r"box must be \(4,\) or \(B, 4\) = x0, y0, x1, y1, got \(2, 2\)"):
+        crop_intrinsics(K_FULL, torch.zeros(2, 2), 8, 8)
+    with pytest.raises(ValueError, match=r"K must be \(3, 3\) or \(B, 3, 3\), got \(2, 3\)"):
+        crop_intrinsics(torch.zeros(2, 3), torch.zeros(4), 8, 8)
+
+
+def wrist_window(dtype, size: int):
+    """K of a size x size window over a 6 mm square around the wrist (8 cm away)."""
+    f, half = 110.0, 0.003 / 0.08 * 110.0
+    box = torch.tensor([31.5 - half, 23.5 - half, 31.5 + half, 23.5 + half], dtype=dtype)
+    return crop_intrinsics(K_FULL.to(dtype), box, size, size)[0]
+
+
+@pytest.mark.parametrize("name", ["lnd", "mcs"])
+def test_gradcheck_mask_wrt_pose_and_joints(name):
+    instrument = load_instrument(name)
+    T, joints = pose(torch.float64)
+    K = wrist_window(torch.float64, 12)
+    mask = render(instrument, T, joints, K, 12, 12, softness=3.0).mask
+    assert 0.05 < mask.mean() < 0.95 and ((mask > 0.02) & (mask < 0.98)).sum() > 20  # edges in view
+
+    def fn(T, joints):
+        return render(instrument, T, joints, K, 12, 12, softness=3.0).mask
+
+    torch.autograd.gradcheck(fn, (T.requires_grad_(), joints.requires_grad_()), eps=1e-7, atol=1e-6)
+
+
+def test_gradcheck_depth_and_image_wrt_pose():
+    """Depth and shading are smooth inside the silhouette (fixed front-most geom)."""
+    instrument = load_instrument("lnd")
+    T, joints = pose(torch.float64)
+    K = wrist_window(torch.float64, 8)
+
+    def fn(T):
+        out = render(instrument, T, joints, K, 8, 8)
+        return out.depth, out.image
+
+    torch.autograd.gradcheck(fn, (T.requires_grad_(),), eps=1e-8, atol=1e-5)
+
+
+@pytest.mark.gpu
+def test_cuda_matches_cpu():
+    T, joints = pose()
+    instrument = load_instrument("mcs")
+    K = wrist_window(torch.float32, 64)
+    cpu = render(instrument, T, joints, K, 64, 64)
+    gpu = render(instrument, T.cuda(), joints.cuda(), K.cuda(), 64, 64)
+    for name in ("mask", "depth", "image", "signed_distance"):
+        assert getattr(gpu, name).device.type == "cuda"
+        torch.testing.assert_close(getattr(gpu, name).cpu(), getattr(cpu, name), atol=1e-4, rtol=1e-4)
