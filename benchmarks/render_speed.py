@@ -5,7 +5,10 @@
 Prints, per instrument, batch size and window size, the median milliseconds of one
 forward pass (inputs requiring grad, as in fitting) and of forward + backward of
 mask.mean(). The instrument sits 8 cm in front of the camera and the window is a crop
-around its wrist, as the fitting renders it.
+around its wrist, as the fitting renders it. Then the two views one pose-fitting step
+renders (surgvil_label/pose/optimize.py): B=8 wrist crops of 80x80, unshaded and shaded
+(backward through mask, and image when shaded), and B=8 whole frames downscaled 16x to
+60x33 (unshaded).
 """
 
 import argparse
@@ -21,6 +24,7 @@ from surgvil_label.render import crop_intrinsics, render
 
 BATCHES = (1, 8)
 SIZES = (64, 96, 128, 256)
+FIT_BATCH, CROP_SIZE, FRAME_SIZE = 8, 80, (33, 60)  # FitConfig defaults on a 960x540 video
 FULL_K = torch.tensor([[816.0, 0.0, 479.5], [0.0, 816.0, 269.5], [0.0, 0.0, 1.0]])
 
 
@@ -43,17 +47,49 @@ def median_ms(fn, repeats: int) -> float:
     return 1e3 * statistics.median(times)
 
 
+def fitting_cases(box: torch.Tensor):
+    """(label, K, height, width, shade) of the views one fitting step renders."""
+    crop_K = crop_intrinsics(FULL_K, box, CROP_SIZE, CROP_SIZE)[0]
+    h, w = FRAME_SIZE
+    frame_K = crop_intrinsics(FULL_K, torch.tensor([-0.5, -0.5, 16 * w - 0.5, 16 * h - 0.5]), h, w)[0]
+    return [
+        (f"crop {CROP_SIZE}x{CROP_SIZE}", crop_K, CROP_SIZE, CROP_SIZE, False),
+        (f"crop {CROP_SIZE}x{CROP_SIZE} shaded", crop_K, CROP_SIZE, CROP_SIZE, True),
+        (f"frame {w}x{h}", frame_K, h, w, False),
+    ]
+
+
+def print_fitting_cases(box: torch.Tensor, repeats: int) -> None:
+    print(f"\nfitting views, B={FIT_BATCH}: forward + backward ms (mask.mean(), + image.mean() when shaded)")
+    T, joints = configurations(FIT_BATCH)
+    T.requires_grad_(True)
+    joints.requires_grad_(True)
+    for name in ("lnd", "mcs"):
+        instrument = load_instrument(name)
+        for label, K, height, width, shade in fitting_cases(box):
+
+            def forward_backward():
+                out = render(instrument, T, joints, K, height, width, softness=0.7, shade=shade)
+                (out.mask.mean() + out.image.mean()).backward() if shade else out.mask.mean().backward()
+
+            print(f"{name:10s} {label:22s} {median_ms(forward_backward, repeats):8.1f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--fitting-only", action="store_true", help="only the views of one fitting step")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     print(f"render speed, torch {torch.__version__}, {torch.get_num_threads()} threads, float32, median of {args.repeats}")
-    print(f"{'instrument':10s} {'B':>3s} {'size':>9s} {'forward ms':>11s} {'fwd+bwd ms':>11s} {'fwd+bwd per image':>18s}")
     # A 4 cm square around the wrist at 8 cm: the crop the fitting renders.
     box = torch.tensor([479.5 - 200.0, 269.5 - 200.0, 479.5 + 200.0, 269.5 + 200.0])
+    if args.fitting_only:
+        print_fitting_cases(box, args.repeats)
+        return
+    print(f"{'instrument':10s} {'B':>3s} {'size':>9s} {'forward ms':>11s} {'fwd+bwd ms':>11s} {'fwd+bwd per image':>18s}")
     for name in ("lnd", "mcs"):
         instrument = load_instrument(name)
         for batch in BATCHES:
@@ -71,6 +107,7 @@ def main() -> None:
 
                 fwd, both = median_ms(forward, args.repeats), median_ms(forward_backward, args.repeats)
                 print(f"{name:10s} {batch:3d} {size:4d}x{size:<4d} {fwd:11.1f} {both:11.1f} {both / batch:15.2f} ms")
+    print_fitting_cases(box, args.repeats)
 
 
 if __name__ == "__main__":

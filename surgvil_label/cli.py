@@ -53,6 +53,8 @@ def _parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--instrument", required=True, choices=available_instruments())
     calibrate.add_argument("--episodes", type=Path, nargs="+", required=True, help="episode folders with gt.json")
     calibrate.add_argument("--device", default="cpu")
+    calibrate.add_argument("--out", type=Path, default=None,
+                           help="where to write it (default: with the instrument, where fitting finds it)")
     calibrate.set_defaults(run=_calibrate)
 
     demo = commands.add_parser("demo", help="write a demo episode (a synthetic needle-driver clip)")
@@ -102,7 +104,8 @@ def _calibrate(args) -> int:
     from surgvil_label.pose.calibrate import calibrate_from_episodes
 
     _check_device(args.device)
-    path, report = calibrate_from_episodes(args.instrument, args.episodes, args.device, progress=_progress_bar("calibrate"))
+    path, report = calibrate_from_episodes(args.instrument, args.episodes, args.device, progress=_progress_bar("calibrate"),
+                                           out=args.out)
     print(f"{path}: a={report['a']:.4f} b={report['b'] * 1000:.2f} mm over {report['frames']} frames, "
           f"depth RMSE {report['rmse_before_m'] * 1000:.2f} -> {report['rmse_after_m'] * 1000:.2f} mm")
     return 0

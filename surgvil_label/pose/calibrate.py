@@ -12,8 +12,12 @@ from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.episode import fit_video, load_camera
 
 
-def calibrate_from_episodes(instrument: str, episodes: list[Path], device: str = "cpu", progress=None) -> tuple[Path, dict]:
-    """Fits each episode without calibration, regresses ground-truth depth on fitted depth, stores it."""
+def calibrate_from_episodes(instrument: str, episodes: list[Path], device: str = "cpu", progress=None,
+                            out: Path | None = None) -> tuple[Path, dict]:
+    """Fits each episode without calibration, regresses ground-truth depth on fitted depth, stores it.
+
+    The calibration goes into the instrument's folder, where fitting finds it, unless `out` is given.
+    """
     z_est, z_gt = [], []
     for episode in episodes:
         gt_path = episode / "gt.json"
@@ -29,5 +33,5 @@ def calibrate_from_episodes(instrument: str, episodes: list[Path], device: str =
                 z_est.append(fitted["T_camera_tool"][2][3])
                 z_gt.append(truth["T_camera_tool"][2][3])
     calibration, report = fit_depth_calibration(np.array(z_est), np.array(z_gt))
-    path = save_depth_calibration(instrument, calibration, report, [str(e.name) for e in episodes])
+    path = save_depth_calibration(instrument, calibration, report, [str(e.name) for e in episodes], out)
     return path, {"a": calibration.a, "b": calibration.b, **report}

@@ -16,6 +16,7 @@ from surgvil_label.files import write_json
 from surgvil_label.instruments.model import INSTRUMENTS_DIR
 
 FILE_NAME = "depth_calibration.json"
+MIN_DEPTH_SPAN = 0.02  # metres of fitted depths needed to fit a slope, not only an offset
 
 
 @dataclass(frozen=True)
@@ -35,14 +36,22 @@ class DepthCalibration:
 
 
 def fit_depth_calibration(z_est: np.ndarray, z_gt: np.ndarray) -> tuple[DepthCalibration, dict]:
-    """Least-squares a, b from paired depths (N,), metres; returns it and its residuals."""
+    """Least-squares a, b from paired depths (N,), metres; returns it and its residuals.
+
+    Over a narrow range of depths the slope is noise: below MIN_DEPTH_SPAN only the
+    offset is fitted (a = 1).
+    """
     if len(z_est) < 2:
         raise ValueError(f"depth calibration needs at least 2 fitted frames with ground truth, got {len(z_est)}")
-    A = np.stack([z_est, np.ones_like(z_est)], axis=1)
-    (a, b), *_ = np.linalg.lstsq(A, z_gt, rcond=None)
+    if np.ptp(z_est) >= MIN_DEPTH_SPAN:
+        A = np.stack([z_est, np.ones_like(z_est)], axis=1)
+        (a, b), *_ = np.linalg.lstsq(A, z_gt, rcond=None)
+    else:
+        a, b = 1.0, float(np.mean(z_gt - z_est))
     calibration = DepthCalibration(float(a), float(b))
     report = {
         "frames": int(len(z_est)),
+        "depth_span_m": float(np.ptp(z_est)),
         "rmse_before_m": float(np.sqrt(np.mean((z_est - z_gt) ** 2))),
         "rmse_after_m": float(np.sqrt(np.mean((a * z_est + b - z_gt) ** 2))),
     }
@@ -62,7 +71,8 @@ def load_depth_calibration(instrument: str) -> DepthCalibration:
     return DepthCalibration(float(d["a"]), float(d["b"]))
 
 
-def save_depth_calibration(instrument: str, calibration: DepthCalibration, report: dict, episodes: list[str]) -> Path:
-    path = calibration_path(instrument)
+def save_depth_calibration(instrument: str, calibration: DepthCalibration, report: dict, episodes: list[str],
+                           path: Path | None = None) -> Path:
+    path = path or calibration_path(instrument)
     write_json(path, {"a": calibration.a, "b": calibration.b, **report, "episodes": episodes})
     return path

@@ -103,16 +103,14 @@ class _Tracker:
         return []
 
     def _predict(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """n frames continuing the last fitted motion at constant velocity (pose and joints)."""
-        from kornia.geometry.liegroup import Se3
+        """n frames starting from the last fitted pose and joints.
 
-        (T_prev, q_prev), (T_last, q_last) = self.history[-2], self.history[-1]
-        with torch.no_grad():  # kornia's Se3 keeps its translation as a Parameter
-            xi = Se3.log(Se3.from_matrix((torch.linalg.inv(T_prev) @ T_last)[None]))[0]
-            steps = torch.arange(1, n + 1, device=T_last.device, dtype=T_last.dtype)[:, None]
-            T = T_last @ Se3.exp(steps * xi).matrix()
-            q = q_last + steps * (q_last - q_prev)
-        return T.detach(), q.detach()
+        Held, not extrapolated: the shaft axis of each frame comes from its own mask, and a
+        velocity of roll or of the wrist joints would carry any drift along directions the
+        silhouette barely constrains.
+        """
+        T_last, q_last = self.history[-1]
+        return T_last.expand(n, 4, 4).clone(), q_last.expand(n, 3).clone()
 
     def _onto_shaft_axes(self, views: list[FrameViews], T0: torch.Tensor) -> torch.Tensor:
         """Each frame's predicted shaft pose moved onto the shaft axis its own mask shows.

@@ -46,12 +46,13 @@ def fit_first_frame(instrument: Instrument, axis: ShaftAxis, view: FrameViews, c
     # One crop for every hypothesis, around the wrist where the axis puts it.
     straight = np.eye(4)
     straight[:3, 2], straight[:3, 3] = axis.direction, axis.origin
+    coarse = build_targets([view], straight[None], camera, frame_K, config.crop_size // 2, config.device)
     targets = build_targets([view], straight[None], camera, frame_K, config.crop_size, config.device)
-    scores = torch.cat([_crop_dice(instrument, T_t[i : i + CHUNK], q_t[i : i + CHUNK], targets, config)
+    scores = torch.cat([_crop_dice(instrument, T_t[i : i + CHUNK], q_t[i : i + CHUNK], coarse, config)
                         for i in range(0, len(T), CHUNK)])
     # Coarse Dice barely tells the basins apart: refine many briefly, then the best few fully.
     first = FitConfig(**{**config.__dict__, "temporal_weight": 0.0})
-    best = torch.argsort(scores)[: 4 * config.hypotheses_kept]
+    best = torch.argsort(scores)[: 6 * config.hypotheses_kept]
     brief = refine(instrument, T_t[best], q_t[best], _repeat(targets, len(best)), first, config.first_iterations // 4)
     best = torch.argsort(brief.loss)[: config.hypotheses_kept]
     solution = refine(instrument, brief.T_camera_shaft[best], brief.joints[best], _repeat(targets, len(best)), first,

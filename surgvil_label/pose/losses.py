@@ -12,14 +12,19 @@ def dice_loss(rendered: torch.Tensor, observed: torch.Tensor, eps: float = 1.0) 
     return 1.0 - (2.0 * overlap + eps) / (total + eps)
 
 
-def ssim_loss(composite: torch.Tensor, observed: torch.Tensor, window: int = 7) -> torch.Tensor:
+def ssim_loss(composite: torch.Tensor, observed: torch.Tensor, window: int = 7, blur_px: float = 1.0) -> torch.Tensor:
     """1 - mean SSIM per image: (B, 3, H, W) in [0, 1] -> (B,).
 
     `composite` is the rendered instrument over the observed frame itself, so the
-    background cancels and only the tool's appearance is compared.
+    background cancels and only the tool's appearance is compared. It is blurred first
+    (Gaussian, `blur_px` sigma): video comes through optics and motion that soften
+    edges, and a sharp render against a soft frame rewards a misplaced edge.
     """
     import kornia
 
+    if blur_px > 0:
+        size = 2 * int(round(2 * blur_px)) + 1
+        composite = kornia.filters.gaussian_blur2d(composite, (size, size), (blur_px, blur_px))
     return 1.0 - kornia.metrics.ssim(composite, observed, window).flatten(1).mean(1)
 
 

@@ -84,11 +84,15 @@ def _edge_lines(tool, centre, along, half_width, distal):
     """
     contours, _ = cv2.findContours(tool.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     points = np.concatenate([c[:, 0, :] for c in contours]).astype(float)
+    # Silhouette lines run along the shaft; an occluder's or the image's edge does not.
+    tangents = np.concatenate([np.roll(c[:, 0, :], -3, axis=0) - np.roll(c[:, 0, :], 3, axis=0) for c in contours])
+    tangents = tangents / np.maximum(np.linalg.norm(tangents, axis=1, keepdims=True), 1e-9)
+    parallel = np.abs(tangents @ along) > 0.97
     h, w = tool.shape
     inside = (points[:, 0] > 1) & (points[:, 0] < w - 2) & (points[:, 1] > 1) & (points[:, 1] < h - 2)
     end = _tube_end(tool, centre, distal, half_width)
     before_end = (points - end) @ distal < -2.0 * half_width
-    points = points[inside & before_end]
+    points = points[inside & before_end & parallel]
     normal = np.array([-along[1], along[0]])
     offset = (points - centre) @ normal
     near_edge = np.abs(np.abs(offset) - half_width) < 0.3 * half_width + 2.0
@@ -144,14 +148,27 @@ def _distal_direction(tool, centre, along, half_width) -> np.ndarray:
     Past the end of the wide shaft, the wrist side goes on as the narrower clevis and
     jaws; the other end stops at the image border or at whatever hides the shaft there.
     """
-    h, w = tool.shape
     beyond = {}
     for sign in (1.0, -1.0):
         end = _tube_end(tool, centre, sign * along, half_width)
         past = end + sign * 0.5 * half_width * along
-        inside = 0 <= past[0] < w and 0 <= past[1] < h
-        beyond[sign] = _width(tool, past, along, half_width) if inside else -1  # the border: where it enters
+        cut = _cut_by_border(tool, end, along, half_width)
+        beyond[sign] = -1 if cut else _width(tool, past, along, half_width)  # -1: where it enters
     return along if beyond[1.0] >= beyond[-1.0] else -along
+
+
+def _cut_by_border(tool, point, along, half_width) -> bool:
+    """Whether the tool's cross-section through `point` runs into the image border."""
+    h, w = tool.shape
+    normal = np.array([-along[1], along[0]])
+    across = np.arange(-1.6 * half_width, 1.6 * half_width + 1)
+    u, v = np.round(point + across[:, None] * normal).astype(int).T
+    outside = (u < 1) | (u >= w - 1) | (v < 1) | (v >= h - 1)
+    if not (0 <= point[0] < w and 0 <= point[1] < h):
+        return True
+    inside_tool = ~outside & tool[v.clip(0, h - 1), u.clip(0, w - 1)]
+    # Tool pixels right next to a stretch outside the image: the border cuts the section.
+    return bool(outside.any() and np.any(inside_tool[:-1] & outside[1:] | outside[:-1] & inside_tool[1:]))
 
 
 def _width(tool, point, along, half_width) -> int:
@@ -171,6 +188,8 @@ def _tube_end(tool, centre, distal, half_width) -> np.ndarray:
     for step in range(2 * max(h, w)):
         p = centre + step * distal
         if not (0 <= p[0] < w and 0 <= p[1] < h):
+            break
+        if _cut_by_border(tool, p, distal, half_width):
             break
         width = _width(tool, p, distal, half_width)
         # Compare with the width just before: perspective narrows the shaft along its length.

@@ -15,10 +15,14 @@ def test_dice_loss_is_zero_for_a_match_and_one_for_disjoint_masks():
     assert torch.allclose(dice_loss(a, b, eps=0.0), torch.ones(2))
 
 
-def test_ssim_loss_zero_for_identical_images():
+def test_ssim_loss_zero_for_identical_images_and_forgives_optical_blur():
+    import kornia
+
     image = torch.rand(1, 3, 16, 16)
-    assert ssim_loss(image, image).item() < 1e-4
-    assert ssim_loss(image, torch.rand(1, 3, 16, 16)).item() > 0.5
+    assert ssim_loss(image, image, blur_px=0).item() < 1e-4
+    assert ssim_loss(image, torch.rand(1, 3, 16, 16), blur_px=0).item() > 0.5
+    seen = kornia.filters.gaussian_blur2d(image, (5, 5), (1.0, 1.0))  # the camera's softer view of it
+    assert ssim_loss(image, seen, blur_px=1.0).item() < 0.5 * ssim_loss(image, seen, blur_px=0).item()
 
 
 def test_temporal_loss_penalises_acceleration_not_velocity():
@@ -35,6 +39,9 @@ def test_depth_calibration_recovers_an_affine_map_and_keeps_the_projection():
     calibration, report = fit_depth_calibration(z_est, 1.05 * z_est - 0.002)
     assert abs(calibration.a - 1.05) < 1e-9 and abs(calibration.b + 0.002) < 1e-9
     assert report["rmse_after_m"] < 1e-9 < report["rmse_before_m"]
+    narrow = np.linspace(0.10, 0.105, 10)  # too narrow for a slope: offset only
+    offset, _ = fit_depth_calibration(narrow, narrow + 0.001)
+    assert offset.a == 1.0 and abs(offset.b - 0.001) < 1e-12
     tool = np.eye(4)
     tool[:3, 3] = [0.01, -0.02, 0.1]
     shaft, moved = DepthCalibration(1.1, 0.0).apply(tool.copy(), tool)
