@@ -29,6 +29,8 @@ test-fast: setup
 
 benchmark: setup
 	$(VENV)/bin/python benchmarks/synth_speed.py
+	$(VENV)/bin/python benchmarks/render_speed.py --fitting-only
+	$(VENV)/bin/python benchmarks/pose_accuracy.py
 
 clean:
 	rm -rf $(VENV) $(DATA)/demo

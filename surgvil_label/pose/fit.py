@@ -96,9 +96,8 @@ class _Tracker:
             if axis is None:
                 continue
             first = fit_first_frame(self.instrument, axis, view, self.camera, self.frame_K, self.config)
-            self.history = [(first.T_camera_shaft[0], first.joints[0])]
             # The first frame is refined again inside its window, from its own solution.
-            self.history.append(self.history[0])
+            self.history = [(first.T_camera_shaft[0], first.joints[0])]
             return present[k:]
         return []
 
