@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterator
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -102,7 +101,3 @@ def poses_document(instrument: str, fps: float, camera: Camera, fit: EpisodeFit,
 
 def write_poses(path: str | Path, document: dict) -> None:
     write_json(path, document)
-
-
-def read_poses(path: str | Path) -> dict:
-    return json.loads(Path(path).read_text())

@@ -86,12 +86,6 @@ def _iou(rendered: torch.Tensor, observed: torch.Tensor) -> torch.Tensor:
     return (a & b).flatten(1).sum(1) / union.clamp(min=1)
 
 
-def evaluate(instrument: Instrument, T: torch.Tensor, joints: torch.Tensor, targets: Targets, config: FitConfig) -> dict:
-    """Loss terms per frame (B,) of given poses, without gradients."""
-    with torch.no_grad():
-        return _loss_terms(instrument, T, joints, targets, config, None)
-
-
 def _loss_terms(instrument, T, q, targets: Targets, config: FitConfig, anchors) -> dict:
     from surgvil_label.render import render
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 from surgvil_label.instruments import JOINT_NAMES, Instrument
 from surgvil_label.pose.config import FitConfig

@@ -108,7 +108,6 @@ def render(
 
 def _all_pairs(poses: Tensor, K_inv: Tensor, height: int, width: int, table: GeomTable) -> _Winners:
     """Every ray against every geom, without autograd; see _Winners."""
-    B = poses.shape[0]
     R_t = poses[..., :3, :3].transpose(-1, -2)
     origins = -(R_t @ poses[..., :3, 3:])[..., 0]  # (B, G, 3) camera centre, geom frame
     M = R_t @ K_inv[:, None]  # (B, G, 3, 3): pixel [u, v, 1] -> geom-frame direction

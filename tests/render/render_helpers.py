@@ -5,7 +5,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
-from surgvil_label.instruments import JOINT_NAMES, load_instrument
+from surgvil_label.instruments import JOINT_NAMES
 from surgvil_label.instruments.mujoco_state import set_configuration
 from surgvil_label.synth.scene import CAMERA, SceneRenderer, _set_camera, sample_instrument_look
 from surgvil_label.video import Camera

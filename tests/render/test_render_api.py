@@ -119,7 +119,7 @@ def test_bad_sizes_raise_value_error():
 
 def wrist_window(dtype, size: int):
     """K of a size x size window over a 6 mm square around the wrist (8 cm away)."""
-    f, half = 110.0, 0.003 / 0.08 * 110.0
+    half = 0.003 / 0.08 * 110.0  # 3 mm at 8 cm, f = 110 px
     box = torch.tensor([31.5 - half, 23.5 - half, 31.5 + half, 23.5 + half], dtype=dtype)
     return crop_intrinsics(K_FULL.to(dtype), box, size, size)[0]
 
