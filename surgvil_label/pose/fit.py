@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -20,7 +20,7 @@ from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.frames import roll_of, shaft_frames
 from surgvil_label.pose.initial import fit_first_frame
 from surgvil_label.pose.optimize import refine
-from surgvil_label.pose.quality import ABSENT, FrameFit, frame_fits
+from surgvil_label.pose.quality import FrameFit, frame_fits, held_absent
 from surgvil_label.pose.shaft import shaft_axis_from_mask
 from surgvil_label.pose.targets import FrameViews, build_targets, frame_intrinsics
 from surgvil_label.video import Camera
@@ -62,8 +62,7 @@ def _fill_leading(frames: list) -> list[FrameFit]:
     first = next((f for f in frames if f is not None), None)
     if first is None:
         raise ValueError("no frame shows the tool: check that the masks mark it with 1 (or 255)")
-    return [f if f is not None else replace(first, index=i, quality=dict.fromkeys(first.quality), confidence=0.0,
-                                            flags=[ABSENT]) for i, f in enumerate(frames)]
+    return [f if f is not None else held_absent(first, i) for i, f in enumerate(frames)]
 
 
 class _Tracker:

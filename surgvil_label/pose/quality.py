@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -39,6 +39,11 @@ class FrameFit:
         }
 
 
+def held_absent(fit: FrameFit, index: int) -> FrameFit:
+    """Frame `index`, where the tool is absent: it holds `fit`'s pose with no confidence."""
+    return replace(fit, index=index, quality=dict.fromkeys(fit.quality), confidence=0.0, flags=[ABSENT])
+
+
 def confidence_from_iou(iou: float) -> float:
     """Maps mask agreement to [0, 1]: IoU 0.5 or less is no confidence, 0.9 or more is full."""
     return float(np.clip((iou - 0.5) / 0.4, 0.0, 1.0))
@@ -58,9 +63,7 @@ def frame_fits(instrument: Instrument, camera: Camera, views, present, solution,
             last = fitted[view.index]
             out.append(last)
         elif last is not None or fitted:
-            held = last or next(iter(fitted.values()))
-            out.append(FrameFit(view.index, held.T_camera_shaft, held.T_camera_tool, held.joints, held.tip_camera,
-                                {"dice": None, "iou": None, "ssim": None, "loss": None}, 0.0, [ABSENT]))
+            out.append(held_absent(last or next(iter(fitted.values())), view.index))
         else:
             out.append(None)  # nothing fitted yet: filled in by the episode
     return out

@@ -157,12 +157,17 @@ def _distal_direction(tool, centre, along, half_width) -> np.ndarray:
     return along if beyond[1.0] >= beyond[-1.0] else -along
 
 
+def _cross_section(point, along, half_width) -> tuple[np.ndarray, np.ndarray]:
+    """Integer pixel columns and rows across the shaft through `point`, 1.6 half widths each way."""
+    normal = np.array([-along[1], along[0]])
+    across = np.arange(-1.6 * half_width, 1.6 * half_width + 1)
+    return np.round(point + across[:, None] * normal).astype(int).T
+
+
 def _cut_by_border(tool, point, along, half_width) -> bool:
     """Whether the tool's cross-section through `point` runs into the image border."""
     h, w = tool.shape
-    normal = np.array([-along[1], along[0]])
-    across = np.arange(-1.6 * half_width, 1.6 * half_width + 1)
-    u, v = np.round(point + across[:, None] * normal).astype(int).T
+    u, v = _cross_section(point, along, half_width)
     outside = (u < 1) | (u >= w - 1) | (v < 1) | (v >= h - 1)
     if not (0 <= point[0] < w and 0 <= point[1] < h):
         return True
@@ -174,9 +179,7 @@ def _cut_by_border(tool, point, along, half_width) -> bool:
 def _width(tool, point, along, half_width) -> int:
     """Tool pixels on the cross-section through `point`, perpendicular to `along`."""
     h, w = tool.shape
-    normal = np.array([-along[1], along[0]])
-    across = np.arange(-1.6 * half_width, 1.6 * half_width + 1)
-    u, v = np.round(point + across[:, None] * normal).astype(int).T
+    u, v = _cross_section(point, along, half_width)
     valid = (u >= 0) & (u < w) & (v >= 0) & (v < h)
     return int(tool[v[valid], u[valid]].sum())
 
