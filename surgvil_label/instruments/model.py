@@ -105,10 +105,14 @@ class Instrument:
         tip = T.new_tensor(self.tip_tool)
         return T[:, :3, :3] @ tip + T[:, :3, 3]
 
-    def clamp_joints(self, joints: np.ndarray) -> np.ndarray:
-        """Joints (..., 3) clipped to the limits."""
+    def clamp_joints(self, joints):
+        """Joints (..., 3), a NumPy array or a torch tensor, clipped to the limits."""
         low, high = np.array([self.joint_limits[n] for n in JOINT_NAMES]).T
-        return np.clip(joints, low, high)
+        if isinstance(joints, np.ndarray):
+            return np.clip(joints, low, high)
+        import torch
+
+        return torch.clamp(joints, joints.new_tensor(low), joints.new_tensor(high))
 
 
 def available_instruments() -> list[str]:

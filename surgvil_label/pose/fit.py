@@ -21,6 +21,7 @@ from surgvil_label.pose.frames import roll_of, shaft_frames
 from surgvil_label.pose.initial import fit_first_frame
 from surgvil_label.pose.optimize import refine
 from surgvil_label.pose.quality import FrameFit, frame_fits, held_absent
+from surgvil_label.pose.search import search_around
 from surgvil_label.pose.shaft import shaft_axis_from_mask
 from surgvil_label.pose.targets import FrameViews, build_targets, frame_intrinsics
 from surgvil_label.video import Camera
@@ -79,8 +80,7 @@ class _Tracker:
             present = self._start(present)
         solution = None
         if present:
-            T0, q0 = self._predict(len(present))
-            T0 = self._onto_shaft_axes(present, T0)
+            T0, q0 = self._searched_starts(present)
             tool = self.instrument.tool_pose(T0, q0).cpu().numpy()
             targets = build_targets(present, tool, self.camera, self.frame_K, self.config.crop_size, self.config.device)
             solution = refine(self.instrument, T0, q0, targets, self.config, self.config.iterations, self._anchors())
@@ -100,28 +100,36 @@ class _Tracker:
             return present[k:]
         return []
 
-    def _predict(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """n frames starting from the last fitted pose and joints.
+    def _searched_starts(self, views: list[FrameViews]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each frame's start: the previous frame's pose, moved onto this frame's shaft axis and
+        improved by a local grid search (`search.py`), so a fast gesture does not lose the wrist.
 
-        Held, not extrapolated: the shaft axis of each frame comes from its own mask, and a
-        velocity of roll or of the wrist joints would carry any drift along directions the
-        silhouette barely constrains.
+        Held, not extrapolated: a velocity of roll or of the wrist joints would carry any
+        drift along directions the silhouette barely constrains.
         """
-        T_last, q_last = self.history[-1]
-        return T_last.expand(n, 4, 4).clone(), q_last.expand(n, 3).clone()
+        T, q = self.history[-1]
+        starts = []
+        for view in views:
+            T = self._onto_shaft_axis(view, T)
+            tool = self.instrument.tool_pose(T[None], q[None]).cpu().numpy()
+            coarse, fine = (build_targets([view], tool, self.camera, self.frame_K, size, self.config.device)
+                            for size in (self.config.crop_size // 2, self.config.crop_size))
+            T, q = search_around(self.instrument, T, q, coarse, fine, self.config)
+            starts.append((T, q))
+        return torch.stack([t for t, _ in starts]), torch.stack([j for _, j in starts])
 
-    def _onto_shaft_axes(self, views: list[FrameViews], T0: torch.Tensor) -> torch.Tensor:
-        """Each frame's predicted shaft pose moved onto the shaft axis its own mask shows.
+    def _onto_shaft_axis(self, view: FrameViews, T: torch.Tensor) -> torch.Tensor:
+        """A shaft pose (4, 4) moved onto the shaft axis this frame's mask shows, roll kept.
 
         The closed-form axis is good to a fraction of a millimetre and a degree, far
-        better than a prediction across a fast move; roll is kept from the prediction.
+        better than a prediction across a fast move.
         """
-        T = T0.cpu().numpy().astype(float)
-        for k, view in enumerate(views):
-            axis = shaft_axis_from_mask(view.tool, self.camera.K)
-            if axis is not None and axis.direction @ T[k, :3, 2] > 0.9:
-                T[k] = shaft_frames(axis.origin[None], axis.direction[None], roll_of(T[k : k + 1]))[0]
-        return torch.as_tensor(T, device=T0.device, dtype=T0.dtype)
+        axis = shaft_axis_from_mask(view.tool, self.camera.K)
+        T_np = T[None].cpu().numpy().astype(float)
+        if axis is None or axis.direction @ T_np[0, :3, 2] <= 0.9:
+            return T
+        moved = shaft_frames(axis.origin[None], axis.direction[None], roll_of(T_np))[0]
+        return torch.as_tensor(moved, device=T.device, dtype=T.dtype)
 
     def _anchors(self) -> torch.Tensor | None:
         if len(self.history) < 2:

@@ -33,3 +33,13 @@ def roll_of(T_camera_shaft: np.ndarray) -> np.ndarray:
     x_ref /= np.linalg.norm(x_ref, axis=1, keepdims=True)
     y_ref = np.cross(z, x_ref)
     return np.arctan2(np.einsum("ni,ni->n", x, y_ref), np.einsum("ni,ni->n", x, x_ref))
+
+
+def roll_about_shaft(angles):
+    """Rotations (N, 4, 4) about z by angles (N,) radians, a torch tensor: right-multiply to roll a shaft frame."""
+    import torch
+
+    c, s = torch.cos(angles), torch.sin(angles)
+    R = torch.eye(4, device=angles.device, dtype=angles.dtype).repeat(len(angles), 1, 1)
+    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1] = c, -s, s, c
+    return R

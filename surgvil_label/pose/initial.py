@@ -8,7 +8,7 @@ and the best few are refined with the full loss.
 from __future__ import annotations
 
 import itertools
-from dataclasses import fields, replace
+from dataclasses import fields
 
 import numpy as np
 import torch
@@ -17,6 +17,7 @@ from surgvil_label.instruments import Instrument
 from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.frames import shaft_frames
 from surgvil_label.pose.optimize import Solution, refine
+from surgvil_label.pose.search import crop_dice, repeat_targets
 from surgvil_label.pose.shaft import ShaftAxis
 from surgvil_label.pose.targets import FrameViews, build_targets
 from surgvil_label.video import Camera
@@ -24,7 +25,6 @@ from surgvil_label.video import Camera
 ROLLS = np.radians(np.arange(0, 360, 15))
 WRIST = np.radians([-50.0, -25.0, 0.0, 25.0, 50.0])
 JAW_FRACTIONS = (0.05, 0.3, 0.6)
-CHUNK = 100
 
 
 def hypotheses(instrument: Instrument, axis: ShaftAxis) -> tuple[np.ndarray, np.ndarray]:
@@ -48,34 +48,13 @@ def fit_first_frame(instrument: Instrument, axis: ShaftAxis, view: FrameViews, c
     straight[:3, 2], straight[:3, 3] = axis.direction, axis.origin
     coarse = build_targets([view], straight[None], camera, frame_K, config.crop_size // 2, config.device)
     targets = build_targets([view], straight[None], camera, frame_K, config.crop_size, config.device)
-    scores = torch.cat([_crop_dice(instrument, T_t[i : i + CHUNK], q_t[i : i + CHUNK], coarse, config)
-                        for i in range(0, len(T), CHUNK)])
+    scores = crop_dice(instrument, T_t, q_t, coarse, config)
     # Coarse Dice barely tells the basins apart: refine many briefly, then the best few fully.
     first = FitConfig(**{**config.__dict__, "temporal_weight": 0.0})
     best = torch.argsort(scores)[: 6 * config.hypotheses_kept]
-    brief = refine(instrument, T_t[best], q_t[best], _repeat(targets, len(best)), first, config.first_iterations // 4)
+    brief = refine(instrument, T_t[best], q_t[best], repeat_targets(targets, len(best)), first, config.first_iterations // 4)
     best = torch.argsort(brief.loss)[: config.hypotheses_kept]
-    solution = refine(instrument, brief.T_camera_shaft[best], brief.joints[best], _repeat(targets, len(best)), first,
+    solution = refine(instrument, brief.T_camera_shaft[best], brief.joints[best], repeat_targets(targets, len(best)), first,
                       config.first_iterations)
     k = int(torch.argmin(solution.loss))
     return Solution(*(getattr(solution, f.name)[k : k + 1] for f in fields(Solution)))
-
-
-def _crop_dice(instrument, T, q, targets, config) -> torch.Tensor:
-    from surgvil_label.pose.losses import dice_loss
-    from surgvil_label.render import render
-
-    size = targets.crop_mask.shape[-1]
-    with torch.no_grad():
-        crop = render(instrument, T, q, targets.crop_K[0], size, size, softness=config.softness, shade=False)
-    return dice_loss(crop.mask, targets.crop_mask.expand(len(T), size, size))
-
-
-def _repeat(targets, n):
-    return replace(
-        targets,
-        crop_K=targets.crop_K.expand(n, 3, 3),
-        crop_mask=targets.crop_mask.expand(n, *targets.crop_mask.shape[1:]),
-        crop_rgb=targets.crop_rgb.expand(n, *targets.crop_rgb.shape[1:]),
-        frame_mask=targets.frame_mask.expand(n, *targets.frame_mask.shape[1:]),
-    )

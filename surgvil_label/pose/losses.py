@@ -6,9 +6,15 @@ import torch
 
 
 def dice_loss(rendered: torch.Tensor, observed: torch.Tensor, eps: float = 1.0) -> torch.Tensor:
-    """1 - Dice per image: (B, H, W) soft masks -> (B,). `eps` (pixels) keeps empty views finite."""
+    """1 - Dice per image: (B, H, W) soft masks -> (B,). `eps` (pixels) keeps empty views finite.
+
+    Squared terms in the denominator (V-Net's soft Dice): 2 sum(r o) / (sum r^2 + sum o^2)
+    is 1 exactly where the rendered coverage equals the observed one. With plain sums a
+    soft render scores best when it is fatter than the tool, which in a small view bends
+    the thin jaws and the wrist by several degrees.
+    """
     overlap = (rendered * observed).flatten(1).sum(1)
-    total = rendered.flatten(1).sum(1) + observed.flatten(1).sum(1)
+    total = rendered.square().flatten(1).sum(1) + observed.square().flatten(1).sum(1)
     return 1.0 - (2.0 * overlap + eps) / (total + eps)
 
 

@@ -59,7 +59,7 @@ def refine(instrument: Instrument, T0: torch.Tensor, joints0: torch.Tensor, targ
     for step in range(iterations + 1):
         T = T0 @ Se3.exp(xi * scale).matrix()
         q = torch.maximum(torch.minimum(joints, high), low)
-        terms = _loss_terms(instrument, T, q, targets, config, anchors)
+        terms = loss_terms(instrument, T, q, targets, config, anchors)
         if step == iterations:
             break
         optimizer.zero_grad()
@@ -86,7 +86,7 @@ def _iou(rendered: torch.Tensor, observed: torch.Tensor) -> torch.Tensor:
     return (a & b).flatten(1).sum(1) / union.clamp(min=1)
 
 
-def _loss_terms(instrument, T, q, targets: Targets, config: FitConfig, anchors) -> dict:
+def loss_terms(instrument, T, q, targets: Targets, config: FitConfig, anchors) -> dict:
     from surgvil_label.render import render
 
     size = targets.crop_mask.shape[-1]
