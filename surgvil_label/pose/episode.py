@@ -15,7 +15,7 @@ from surgvil_label.pose.calibration import DepthCalibration, load_depth_calibrat
 from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.fit import EpisodeFit, Progress, fit_episode
 from surgvil_label.pose.quality import LOW_CONFIDENCE
-from surgvil_label.video import Camera, probe_video, read_frames
+from surgvil_label.video import Camera, probe_video, read_frames, undistorter
 
 
 def load_camera(path: str | Path) -> Camera:
@@ -26,11 +26,14 @@ def load_camera(path: str | Path) -> Camera:
 
 
 def mask_files(masks: str | Path, start: int, end: int, size: tuple[int, int]) -> list[Path]:
-    """The mask PNGs of frames [start, end), checked for presence and size (width, height)."""
+    """The mask PNGs of frames [start, end), checked for presence and size (width, height).
+
+    A mask folder is made for its frame range: 000000.png is frame `start`.
+    """
     masks = Path(masks)
     if not masks.is_dir():
         raise ValueError(f"{masks}: no such folder of masks; segment the video first or point --masks at one")
-    files = [masks / f"{i:06d}.png" for i in range(start, end)]
+    files = [masks / f"{i:06d}.png" for i in range(end - start)]
     missing = [f.name for f in files if not f.exists()]
     if missing:
         found = len(list(masks.glob("*.png")))
@@ -63,18 +66,11 @@ def fit_video(video: str | Path, instrument_name: str, camera: Camera, masks: st
 
 def _observations(video, files, camera: Camera, start: int, end: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """(rgb, tool mask) per frame, undistorted when the camera has distortion."""
-    undistort = _undistorter(camera) if any(camera.dist) else None
+    undistort = undistorter(camera)
     for rgb, path in zip(read_frames(video, start, end), files):
         labels = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         tool = (labels == 1) | (labels == 255)  # 255 is also accepted as tool
-        if undistort is not None:
-            rgb, tool = undistort(rgb, cv2.INTER_LINEAR), undistort(tool.astype(np.uint8), cv2.INTER_NEAREST) > 0
-        yield rgb, tool
-
-
-def _undistorter(camera: Camera):
-    maps = cv2.initUndistortRectifyMap(camera.K, np.array(camera.dist), None, camera.K, (camera.width, camera.height), cv2.CV_32FC1)
-    return lambda image, interpolation: cv2.remap(image, *maps, interpolation)
+        yield undistort(rgb), undistort(tool.astype(np.uint8), cv2.INTER_NEAREST) > 0
 
 
 def poses_document(instrument: str, fps: float, camera: Camera, fit: EpisodeFit, calibration: DepthCalibration,

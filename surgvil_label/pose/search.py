@@ -23,6 +23,7 @@ WRIST_STEPS = np.radians([-24.0, -12.0, 0.0, 12.0, 24.0])
 JAW_STEPS = np.radians([-20.0, -10.0, 0.0, 10.0, 20.0])
 ROLL_STEPS = np.radians([-12.0, 0.0, 12.0])
 RERANKED = 8
+STEP_PENALTY = 0.005  # loss per squared radian of step: a 24 deg step costs 0.0009
 
 
 def crop_dice(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, targets: Targets, config: FitConfig) -> torch.Tensor:
@@ -40,14 +41,15 @@ def crop_dice(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, targets:
     return torch.cat(scores)
 
 
-def local_grid(T: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Configurations around one (T_camera_shaft (4, 4), joints (3,)): roll, pitch, yaw, jaw steps."""
+def local_grid(T: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Configurations around one (T_camera_shaft (4, 4), joints (3,)) and their steps (N, 4):
+    roll, pitch, yaw, jaw, radians."""
     from surgvil_label.pose.frames import roll_about_shaft
 
     steps = torch.as_tensor(np.array(list(itertools.product(ROLL_STEPS, WRIST_STEPS, WRIST_STEPS, JAW_STEPS))),
                             device=T.device, dtype=T.dtype)
     T_grid = T @ roll_about_shaft(steps[:, 0])
-    return T_grid, q + steps[:, 1:]
+    return T_grid, q + steps[:, 1:], steps
 
 
 def search_around(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, coarse: Targets, fine: Targets,
@@ -58,10 +60,14 @@ def search_around(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, coar
     camera from one turned away, so the best few are ranked again by the full loss
     (Dice and shading SSIM) in the fine crop.
     """
-    T_grid, q_grid = local_grid(T, q)
+    T_grid, q_grid, steps = local_grid(T, q)
     q_grid = instrument.clamp_joints(q_grid)
-    best = torch.argsort(crop_dice(instrument, T_grid, q_grid, coarse, config))[:RERANKED]
-    k = best[int(torch.argmin(frame_loss(instrument, T_grid[best], q_grid[best], fine, config)))]
+    # Where the image cannot tell the steps apart (jaws hidden behind the wrist, say), the
+    # smallest motion wins instead of whichever step the grid lists first.
+    smallest_motion = STEP_PENALTY * steps.square().sum(1)
+    best = torch.argsort(crop_dice(instrument, T_grid, q_grid, coarse, config) + smallest_motion)[:RERANKED]
+    loss = frame_loss(instrument, T_grid[best], q_grid[best], fine, config) + smallest_motion[best]
+    k = best[int(torch.argmin(loss))]
     return T_grid[k], q_grid[k]
 
 

@@ -72,3 +72,17 @@ class Camera:
         """Pixel coordinates (N, 2) of camera-frame points (N, 3), metres; z must be > 0."""
         p = np.asarray(points_camera, dtype=float)
         return np.stack([self.fx * p[:, 0] / p[:, 2] + self.cx, self.fy * p[:, 1] / p[:, 2] + self.cy], axis=1)
+
+
+def undistorter(camera: Camera):
+    """f(image, interpolation=cv2.INTER_LINEAR) removing lens distortion; the identity without any.
+
+    Undistorted images keep the same K, so poses fitted on them project with K alone.
+    """
+    import cv2
+
+    if not any(camera.dist):
+        return lambda image, interpolation=None: image
+    maps = cv2.initUndistortRectifyMap(camera.K, np.array(camera.dist), None, camera.K, (camera.width, camera.height),
+                                       cv2.CV_32FC1)
+    return lambda image, interpolation=cv2.INTER_LINEAR: cv2.remap(image, *maps, interpolation)
