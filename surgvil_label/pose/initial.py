@@ -17,7 +17,7 @@ from surgvil_label.instruments import Instrument
 from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.frames import shaft_frames
 from surgvil_label.pose.optimize import Solution, refine
-from surgvil_label.pose.search import crop_dice, repeat_targets
+from surgvil_label.pose.search import climb, crop_dice, repeat_targets
 from surgvil_label.pose.shaft import ShaftAxis
 from surgvil_label.pose.targets import FrameViews, build_targets
 from surgvil_label.video import Camera
@@ -25,6 +25,7 @@ from surgvil_label.video import Camera
 ROLLS = np.radians(np.arange(0, 360, 15))
 WRIST = np.radians([-50.0, -25.0, 0.0, 25.0, 50.0])
 JAW_FRACTIONS = (0.05, 0.3, 0.6)
+WELL_EXPLAINED_IOU = 0.9
 
 
 def hypotheses(instrument: Instrument, axis: ShaftAxis) -> tuple[np.ndarray, np.ndarray]:
@@ -56,5 +57,19 @@ def fit_first_frame(instrument: Instrument, axis: ShaftAxis, view: FrameViews, c
     best = torch.argsort(brief.loss)[: config.hypotheses_kept]
     solution = refine(instrument, brief.T_camera_shaft[best], brief.joints[best], repeat_targets(targets, len(best)), first,
                       config.first_iterations)
+    if float(solution.iou.max()) < WELL_EXPLAINED_IOU:
+        solution = _climbed(instrument, solution, coarse, targets, first)
     k = int(torch.argmin(solution.loss))
     return Solution(*(getattr(solution, f.name)[k : k + 1] for f in fields(Solution)))
+
+
+def _climbed(instrument, solution: Solution, coarse, targets, config: FitConfig) -> Solution:
+    """The survivors moved by a few rounds of local grid search, then refined again.
+
+    Gradient steps stop in the nearest basin; the grid reaches the next ones. Only for a
+    first frame whose mask no survivor explains well: where one does, other basins of
+    similar loss are more often the wrong twin than a better fit.
+    """
+    climbed = [climb(instrument, T, q, coarse, targets, config) for T, q in zip(solution.T_camera_shaft, solution.joints)]
+    return refine(instrument, torch.stack([t for t, _ in climbed]), torch.stack([q for _, q in climbed]),
+                  repeat_targets(targets, len(climbed)), config, config.first_iterations // 2)

@@ -88,3 +88,14 @@ def repeat_targets(targets: Targets, n: int) -> Targets:
         crop_rgb=targets.crop_rgb[:1].expand(n, *targets.crop_rgb.shape[1:]),
         frame_mask=targets.frame_mask[:1].expand(n, *targets.frame_mask.shape[1:]),
     )
+
+
+def climb(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, coarse: Targets, fine: Targets, config: FitConfig,
+          rounds: int = 4) -> tuple[torch.Tensor, torch.Tensor]:
+    """Repeated local search from (T, q) until the best grid point is the centre itself."""
+    for _ in range(rounds):
+        T_next, q_next = search_around(instrument, T, q, coarse, fine, config)
+        if torch.equal(T_next, T) and torch.equal(q_next, q):
+            break
+        T, q = T_next, q_next
+    return T, q
