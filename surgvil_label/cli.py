@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
 from surgvil_label.instruments import available_instruments
+from surgvil_label.segment.commands import add_commands
+from surgvil_label.terminal import check_device, progress_bar
 
 DEMO = {"instrument": "lnd", "frames": 90, "seed": 7, "needle": True}
 
@@ -57,6 +60,24 @@ def _parser() -> argparse.ArgumentParser:
                            help="where to write it (default: with the instrument, where fitting finds it)")
     calibrate.set_defaults(run=_calibrate)
 
+    label = commands.add_parser("label", help="label a video end to end: masks, needle pose, poses, overlay")
+    label.add_argument("video", type=Path)
+    label.add_argument("--instrument", required=True, choices=available_instruments())
+    label.add_argument("--task", required=True, help='what the surgeon does, e.g. "pick up the needle"')
+    label.add_argument("--camera", type=Path, default=None,
+                       help="camera.json with the intrinsics (default: estimated from a 60 degree field of view)")
+    label.add_argument("--out", type=Path, required=True, help="the episode folder to write")
+    label.add_argument("--start", type=int, default=0)
+    label.add_argument("--end", type=int, default=None, help="one past the last frame (default: the video's end)")
+    label.add_argument("--masks", type=Path, default=None,
+                       help="use these masks (000000.png = frame START) instead of segmenting")
+    label.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
+    label.add_argument("--no-depth-calibration", action="store_true", help="report depths as fitted")
+    label.add_argument("--overwrite", action="store_true", help="replace the files of an existing episode folder")
+    label.set_defaults(run=_label)
+
+    add_commands(commands)
+
     demo = commands.add_parser("demo", help="write a demo episode (a synthetic needle-driver clip)")
     demo.add_argument("--out", type=Path, default=Path("data/demo"))
     demo.set_defaults(run=_demo)
@@ -78,7 +99,7 @@ def _synth(args) -> int:
         instrument=args.instrument, frames=args.frames, seed=args.seed,
         width=args.size[0], height=args.size[1], fps=args.fps, needle=args.needle,
     )
-    result = synthesize_episode(args.out_dir, config, progress=_progress_bar("synth"), overwrite=args.overwrite)
+    result = synthesize_episode(args.out_dir, config, progress=progress_bar("synth"), overwrite=args.overwrite)
     print(f"{result.path}: {result.frames} frames in {result.seconds:.1f} s ({result.frames / result.seconds:.1f} fps)")
     return 0
 
@@ -87,11 +108,11 @@ def _fit(args) -> int:
     from surgvil_label.pose.config import FitConfig
     from surgvil_label.pose.episode import fit_video, load_camera, write_poses
 
-    _check_device(args.device)
+    check_device(args.device)
     document = fit_video(
         args.video, args.instrument, load_camera(args.camera), args.masks, start=args.start, end=args.end,
         config=FitConfig(device=args.device), calibrate_depth=not args.no_depth_calibration,
-        progress=_progress_bar("fit"),
+        progress=progress_bar("fit"),
     )
     write_poses(args.out, document)
     low = len(document["low_confidence_frames"])
@@ -100,49 +121,59 @@ def _fit(args) -> int:
     return 0
 
 
+def _label(args) -> int:
+    from surgvil_label import pipeline
+    from surgvil_label.pose.episode import load_camera
+
+    check_device(args.device)
+    if args.out.exists() and any(args.out.iterdir()) and not args.overwrite:
+        raise ValueError(f"{args.out} exists and is not empty; choose another folder or pass --overwrite")
+    camera = load_camera(args.camera) if args.camera else None
+    if camera is None:
+        print("label: no --camera given; intrinsics estimated from a 60 degree field of view", file=sys.stderr)
+    poses = pipeline.label(args.out, args.video, args.instrument, args.task, camera, args.start, args.end, args.masks,
+                           progress=_stage_progress(), device=args.device,
+                           calibrate_depth=not args.no_depth_calibration)
+    needle = json.loads((args.out / "needle.json").read_text())
+    print(f"{args.out}: {len(poses['frames'])} frames labeled at {poses['fit']['frames_per_second']:.1f} frames/s, "
+          f"{len(poses['low_confidence_frames'])} low-confidence; needle: "
+          f"{'seen' if needle['needle'] else 'none (' + needle['reason'] + ')'}")
+    return 0
+
+
+def _stage_progress():
+    """One display across the pipeline's stages: `label [2/4 fit] [###...] 12/60`."""
+    from surgvil_label.pipeline import STAGES
+
+    bars = {}
+
+    def report(stage: str, done: int, total: int) -> None:
+        if stage not in bars:
+            bars[stage] = progress_bar(f"label [{STAGES.index(stage) + 1}/{len(STAGES)} {stage}]")
+        bars[stage](done, total)
+
+    return report
+
+
 def _calibrate(args) -> int:
     from surgvil_label.pose.calibrate import calibrate_from_episodes
 
-    _check_device(args.device)
-    path, report = calibrate_from_episodes(args.instrument, args.episodes, args.device, progress=_progress_bar("calibrate"),
+    check_device(args.device)
+    path, report = calibrate_from_episodes(args.instrument, args.episodes, args.device, progress=progress_bar("calibrate"),
                                            out=args.out)
     print(f"{path}: a={report['a']:.4f} b={report['b'] * 1000:.2f} mm over {report['frames']} frames, "
           f"depth RMSE {report['rmse_before_m'] * 1000:.2f} -> {report['rmse_after_m'] * 1000:.2f} mm")
     return 0
 
 
-def _check_device(device: str) -> None:
-    import torch
-
-    try:
-        torch.empty(0, device=device)
-    except (RuntimeError, AssertionError) as e:
-        raise ValueError(f"device {device!r} is not usable here ({str(e).splitlines()[0]}); use --device cpu") from None
-
-
 def _demo(args) -> int:
     from surgvil_label.synth import SynthConfig, synthesize_episode
 
-    result = synthesize_episode(args.out, SynthConfig(**DEMO), progress=_progress_bar("demo"), overwrite=True)
+    result = synthesize_episode(args.out, SynthConfig(**DEMO), progress=progress_bar("demo"), overwrite=True)
     print(f"demo episode: {result.path.resolve()}")
     for name in ("video.mp4", "camera.json", "gt.json", "masks"):
         print(f"  {result.path / name}")
     return 0
-
-
-def _progress_bar(label: str):
-    """A bar redrawn in place on a terminal; one line per tenth of the work in a log."""
-    tty = sys.stderr.isatty()
-
-    def report(done: int, total: int) -> None:
-        if tty:
-            filled = 30 * done // total
-            bar = f"[{'#' * filled}{'.' * (30 - filled)}]"
-            print(f"\r{label} {bar} {done}/{total} frames", end="\n" if done == total else "", file=sys.stderr, flush=True)
-        elif done == total or done % max(total // 10, 1) == 0:
-            print(f"{label}: {done}/{total} frames", file=sys.stderr, flush=True)
-
-    return report
 
 
 if __name__ == "__main__":

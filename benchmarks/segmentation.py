@@ -1,0 +1,94 @@
+"""Segmentation accuracy and speed on held-out synthetic episodes (seeds 800000+, never trained on).
+
+    python benchmarks/segmentation.py [--episodes 4] [--frames 30] [--size 960x540] [--checkpoint CKPT] [--threads N]
+
+Prints tool and needle IoU per episode and over all frames (at the frame size), and
+frames/s of the network alone at the working resolution and of the whole
+decode-resize-segment-upsample path.
+"""
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from surgvil_label.segment.augment import pad_to_stride
+from surgvil_label.segment.data import BENCHMARK_SEEDS, FrameSet, read_episode, to_working
+from surgvil_label.segment.infer import for_inference, segment_frames
+from surgvil_label.segment.model import load_segmenter
+from surgvil_label.segment.train import iou_per_class
+from surgvil_label.synth import SynthConfig, synthesize_episode
+
+CASES = (("lnd", False), ("lnd", True), ("mcs", False), ("mcs", True))
+
+
+def predicted_masks(model, episodes: list[Path], batch_size: int) -> list[tuple[FrameSet, np.ndarray]]:
+    """Per episode: its frames with true labels, and the predicted labels (N, H, W).
+
+    The needle-pose errors (segment/needle.py on the first predicted mask against
+    gt.json's "needle") are computed from these.
+    """
+    results = []
+    for folder in episodes:
+        frames = read_episode(folder)
+        results.append((frames, np.stack(list(segment_frames(model, frames.images, batch_size)))))
+    return results
+
+
+def network_fps(model, frames: np.ndarray, batch_size: int, repeats: int = 3) -> float:
+    """Frames/s of the network alone on working-size, padded batches (inference mode)."""
+    size = model.config.work_size(frames.shape[2], frames.shape[1])
+    batch = np.stack([pad_to_stride(to_working(f, size)) for f in frames[:batch_size]])
+    x = torch.from_numpy(batch).permute(0, 3, 1, 2).float()
+    with torch.inference_mode():
+        model(x)
+        started = time.perf_counter()
+        for _ in range(repeats):
+            model(x)
+    return repeats * len(batch) / (time.perf_counter() - started)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--episodes", type=int, default=4, help="held-out episodes, cycling instrument x needle")
+    parser.add_argument("--frames", type=int, default=30)
+    parser.add_argument("--size", default="960x540")
+    parser.add_argument("--checkpoint", type=Path, default=None, help="default: the shipped segmenter")
+    parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    width, height = (int(v) for v in args.size.split("x"))
+    model = for_inference(load_segmenter(args.checkpoint))
+    with tempfile.TemporaryDirectory() as tmp:
+        folders, labels = [], []
+        for k in range(args.episodes):
+            instrument, needle = CASES[k % len(CASES)]
+            config = SynthConfig(instrument=instrument, needle=needle, frames=args.frames, seed=BENCHMARK_SEEDS[k],
+                                 width=width, height=height)
+            folders.append(synthesize_episode(Path(tmp) / f"ep{k}", config).path)
+            labels.append(f"seed {config.seed} {instrument}{' + needle' if needle else ''}")
+        started = time.perf_counter()
+        results = predicted_masks(model, folders, args.batch_size)
+        total_fps = sum(len(f) for f, _ in results) / (time.perf_counter() - started)
+    work_w, work_h = model.config.work_size(width, height)
+    print(f"segmentation, {args.episodes} held-out episodes x {args.frames} frames at {width}x{height}, "
+          f"working size {work_w}x{work_h}, {torch.get_num_threads()} torch threads")
+    for label, (frames, predicted) in zip(labels, results):
+        print(f"  {label:24s} {_iou_line(iou_per_class(predicted, frames.labels))}")
+    everything = iou_per_class(np.concatenate([p for _, p in results]), np.concatenate([f.labels for f, _ in results]))
+    print(f"  {'all frames':24s} {_iou_line(everything)}")
+    print(f"  network alone: {network_fps(model, results[0][0].images, args.batch_size):.1f} frames/s at {work_w}x{work_h}")
+    print(f"  end to end (decode, resize, network, upsample, argmax): {total_fps:.1f} frames/s at {width}x{height}")
+
+
+def _iou_line(iou: dict) -> str:
+    return "  ".join(f"{k} IoU {'-' if v is None else f'{v:.3f}'}" for k, v in iou.items())
+
+
+if __name__ == "__main__":
+    main()

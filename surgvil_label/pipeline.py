@@ -1,0 +1,192 @@
+"""One episode, stage by stage: what `surgvil-label label` and the workers both run.
+
+An episode is a frame range of one video. Its folder starts with `episode.json` (which
+video, which frames, which instrument, the task) and `camera.json`; each stage reads
+the folder and adds its own files (DESIGN.md, "Stage contracts"), written atomically,
+so any stage can be run again alone and a failed stage leaves the earlier files intact:
+
+    segment -> masks/      needle -> needle.json      fit -> poses.json (depth-calibrated)
+    overlay -> overlay.mp4
+
+Mask files count from the episode's first frame: masks/000000.png is frame `start`.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from surgvil_label.files import write_json
+from surgvil_label.instruments import available_instruments
+from surgvil_label.video import Camera, probe_video
+
+STAGES = ("segment", "needle", "fit", "overlay")
+StageProgress = Callable[[str, int, int], None]  # (stage, done, total)
+
+
+@dataclass(frozen=True)
+class Episode:
+    """What `episode.json` records: enough to run any stage from the folder alone."""
+
+    video: str  # absolute path of the source video
+    instrument: str
+    task: str
+    start: int
+    end: int  # one past the last frame
+    fps: float
+    camera_estimated: bool = False  # intrinsics from a default field of view, not given
+
+    @property
+    def frames(self) -> int:
+        return self.end - self.start
+
+
+def create_episode(folder: str | Path, video: str | Path, instrument: str, task: str, camera: Camera | None = None,
+                   start: int = 0, end: int | None = None) -> Episode:
+    """Validates the inputs and writes `episode.json` and `camera.json` into `folder`."""
+    episode, camera = plan_episode(video, instrument, task, camera, start, end)
+    write_episode(folder, episode, camera)
+    return episode
+
+
+def write_episode(folder: str | Path, episode: Episode, camera: Camera) -> None:
+    write_json(Path(folder) / "camera.json", camera.to_dict())
+    write_json(Path(folder) / "episode.json", asdict(episode))
+
+
+def plan_episode(video: str | Path, instrument: str, task: str, camera: Camera | None = None, start: int = 0,
+                 end: int | None = None) -> tuple[Episode, Camera]:
+    """The episode and camera the inputs describe, or a ValueError saying what is wrong with them.
+
+    Without a camera the intrinsics are estimated from a 60 degree horizontal field of
+    view and the episode says so.
+    """
+    video = Path(video).resolve()
+    if instrument not in available_instruments():
+        raise ValueError(f"unknown instrument {instrument!r}; available: {', '.join(available_instruments())}")
+    if not task.strip():
+        raise ValueError("the task is empty; describe it, e.g. 'pick up the needle'")
+    info = probe_video(video)
+    end = info.frames if end is None else end
+    if not 0 <= start < end <= info.frames:
+        raise ValueError(f"{video}: frame range [{start}, {end}) is outside the video's {info.frames} frames")
+    estimated = camera is None
+    camera = Camera.from_fov(info.width, info.height) if estimated else camera
+    if (camera.width, camera.height) != (info.width, info.height):
+        raise ValueError(f"the camera is {camera.width}x{camera.height} but {video} is {info.width}x{info.height}; "
+                         "give the intrinsics of the camera that recorded it")
+    return Episode(str(video), instrument, task.strip(), start, end, info.fps, estimated), camera
+
+
+def load_episode(folder: str | Path) -> Episode:
+    path = Path(folder) / "episode.json"
+    try:
+        return Episode(**json.loads(path.read_text()))
+    except (OSError, ValueError, TypeError) as e:
+        raise ValueError(f"{path}: not an episode folder ({e}); create it with `surgvil-label label`") from None
+
+
+def import_masks(folder: str | Path, masks: str | Path) -> None:
+    """Copies a mask folder made for this episode's frames (000000.png = its first frame)."""
+    from surgvil_label.pose.episode import mask_files
+
+    folder, episode = Path(folder), load_episode(folder)
+    camera = Camera.load(folder / "camera.json")
+    files = mask_files(masks, 0, episode.frames, (camera.width, camera.height))
+    stage = folder / ".masks.partial"
+    shutil.rmtree(stage, ignore_errors=True)
+    stage.mkdir(parents=True)
+    for f in files:
+        shutil.copyfile(f, stage / f.name)
+    _replace_dir(stage, folder / "masks")
+
+
+def run_segment(folder: str | Path, progress: StageProgress | None = None, device: str = "cpu",
+                checkpoint: str | Path | None = None) -> None:
+    from surgvil_label.segment.infer import segment_video
+
+    folder, episode = Path(folder), load_episode(folder)
+    segment_video(episode.video, folder / "masks", episode.start, episode.end, checkpoint=checkpoint, device=device,
+                  progress=_stage(progress, "segment"), overwrite=True)
+
+
+def run_needle(folder: str | Path, progress: StageProgress | None = None) -> dict:
+    """needle.json from the first frame's needle mask; returns its document."""
+    from surgvil_label.segment.needle import write_needle_json
+
+    folder = Path(folder)
+    first = folder / "masks" / "000000.png"
+    if not first.exists():
+        raise ValueError(f"{first}: missing; run the segment stage first")
+    write_needle_json(first, folder / "needle.json")
+    if progress:
+        progress("needle", 1, 1)
+    return json.loads((folder / "needle.json").read_text())
+
+
+def run_fit(folder: str | Path, progress: StageProgress | None = None, device: str = "cpu",
+            calibrate_depth: bool = True) -> dict:
+    """poses.json for the episode's frames; returns its document."""
+    from surgvil_label.pose.config import FitConfig
+    from surgvil_label.pose.episode import fit_video, load_camera, write_poses
+
+    folder, episode = Path(folder), load_episode(folder)
+    document = fit_video(episode.video, episode.instrument, load_camera(folder / "camera.json"), folder / "masks",
+                         start=episode.start, end=episode.end, config=FitConfig(device=device),
+                         calibrate_depth=calibrate_depth, progress=_stage(progress, "fit"))
+    write_poses(folder / "poses.json", document)
+    return document
+
+
+def run_overlay(folder: str | Path, progress: StageProgress | None = None, device: str = "cpu") -> None:
+    """overlay.mp4: the fitted model's outline over the episode's frames."""
+    from surgvil_label.render.overlay import write_overlay
+
+    folder, episode = Path(folder), load_episode(folder)
+    poses = json.loads((folder / "poses.json").read_text())
+    write_overlay(episode.video, episode.start, episode.end, poses, folder / "overlay.mp4", device=device,
+                  progress=_stage(progress, "overlay"))
+
+
+def label(folder: str | Path, video: str | Path, instrument: str, task: str, camera: Camera | None = None,
+          start: int = 0, end: int | None = None, masks: str | Path | None = None,
+          progress: StageProgress | None = None, device: str = "cpu", calibrate_depth: bool = True) -> dict:
+    """Every stage in order; segmentation is skipped when masks are given. Returns poses.json.
+
+    Inputs, given masks included, are checked before the folder is written to.
+    """
+    episode, camera = plan_episode(video, instrument, task, camera, start, end)
+    if masks is not None:
+        from surgvil_label.pose.episode import mask_files
+
+        mask_files(masks, 0, episode.frames, (camera.width, camera.height))
+    write_episode(folder, episode, camera)
+    if masks is None:
+        run_segment(folder, progress, device)
+    else:
+        import_masks(folder, masks)
+    run_needle(folder, progress)
+    poses = run_fit(folder, progress, device, calibrate_depth)
+    run_overlay(folder, progress, device)
+    return poses
+
+
+def _stage(progress: StageProgress | None, name: str):
+    return None if progress is None else (lambda done, total: progress(name, done, total))
+
+
+def _replace_dir(stage: Path, target: Path) -> None:
+    """Moves a finished staging folder onto `target`, replacing what was there."""
+    old = target.with_name(f".{target.name}.old")
+    shutil.rmtree(old, ignore_errors=True)
+    if target.exists():
+        target.rename(old)
+    stage.rename(target)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+__all__ = ["STAGES", "Episode", "create_episode", "import_masks", "label", "load_episode", "plan_episode", "run_fit",
+           "run_needle", "run_overlay", "run_segment", "write_episode"]

@@ -1,0 +1,92 @@
+"""`surgvil-label train-segmenter` and `surgvil-label segment`: argument parsing and printing only.
+
+`add_commands` registers both on the main CLI's subparsers; `python -m
+surgvil_label.segment.commands ...` runs them on their own.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from surgvil_label.terminal import check_device, progress_bar
+
+DEFAULT_CACHE = Path("data/segment-frames")
+
+
+def add_commands(subparsers) -> None:
+    """Adds `train-segmenter` and `segment` to an argparse subparsers object."""
+    train = subparsers.add_parser("train-segmenter", help="train the instrument/needle segmenter (or fine-tune it on your masks)")
+    train.add_argument("--out", type=Path, required=True, help="checkpoint to write (NAME.safetensors, plus NAME.json)")
+    train.add_argument("--steps", type=int, default=2400)
+    train.add_argument("--batch-size", type=int, default=16)
+    train.add_argument("--lr", type=float, default=None, help="peak learning rate (default 2e-3, 5e-4 when fine-tuning)")
+    train.add_argument("--episodes", type=int, default=None,
+                       help="synthetic training episodes (default 1200; 0 with --user-data)")
+    train.add_argument("--frames", type=Path, default=DEFAULT_CACHE, metavar="DIR",
+                       help=f"cache of rendered synthetic frames, reused across runs (default {DEFAULT_CACHE})")
+    train.add_argument("--user-data", type=Path, default=None, metavar="DIR",
+                       help="your frames DIR/frames/NAME.png|jpg with masks DIR/masks/NAME.png (0, 1 or 255 tool, 2 needle)")
+    train.add_argument("--init", type=Path, default=None, metavar="CKPT",
+                       help="checkpoint to start from (default: the shipped one with --user-data, else none)")
+    train.add_argument("--from-scratch", action="store_true", help="start from random weights even with --user-data")
+    train.add_argument("--restart", action="store_true", help="ignore the saved state of an interrupted run")
+    train.add_argument("--workers", type=int, default=2, help="processes rendering synthetic frames")
+    train.add_argument("--threads", type=int, default=None,
+                       help="torch threads (default: torch's; 1 is faster on a CPU shared with other work)")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
+    train.set_defaults(run=_train)
+
+    segment = subparsers.add_parser("segment", help="write per-frame tool/needle masks for a video")
+    segment.add_argument("video", type=Path)
+    segment.add_argument("--out", type=Path, required=True, help="folder for the masks 000000.png ...")
+    segment.add_argument("--start", type=int, default=0)
+    segment.add_argument("--end", type=int, default=None, help="one past the last frame (default: the video's end)")
+    segment.add_argument("--checkpoint", type=Path, default=None, help="segmenter checkpoint (default: the shipped one)")
+    segment.add_argument("--batch-size", type=int, default=8)
+    segment.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
+    segment.add_argument("--overwrite", action="store_true", help="replace OUT if it holds files")
+    segment.set_defaults(run=_segment)
+
+
+def _train(args) -> int:
+    from surgvil_label.segment.model import SHIPPED
+    from surgvil_label.segment.train import TrainConfig, train_segmenter
+
+    check_device(args.device)
+    init = args.init
+    if init is None and args.user_data is not None and not args.from_scratch:
+        init = SHIPPED
+    config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, episodes=args.episodes,
+                         seed=args.seed, workers=args.workers, threads=args.threads)
+    report = train_segmenter(args.out, config, cache=args.frames, user_data=args.user_data, init=init,
+                             device=args.device, restart=args.restart, log=lambda line: print(line, flush=True))
+    print(f"{args.out}: {report['trained']['train']['steps']} steps in {report['trained']['seconds']:.0f} s")
+    return 0
+
+
+def _segment(args) -> int:
+    from surgvil_label.segment.infer import segment_video
+
+    check_device(args.device)
+    result = segment_video(args.video, args.out, args.start, args.end, checkpoint=args.checkpoint, device=args.device,
+                           batch_size=args.batch_size, progress=progress_bar("segment"), overwrite=args.overwrite)
+    print(f"{result.path}: {result.frames} masks in {result.seconds:.1f} s ({result.frames / result.seconds:.1f} frames/s)")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m surgvil_label.segment.commands", description=__doc__)
+    add_commands(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    try:
+        return args.run(args)
+    except (ValueError, FileExistsError) as e:
+        print(f"surgvil-label {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

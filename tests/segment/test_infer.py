@@ -1,0 +1,86 @@
+import re
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from surgvil_label.segment import commands
+from surgvil_label.segment.data import read_episode
+from surgvil_label.segment.infer import for_inference, segment_frames
+from surgvil_label.segment.model import Segmenter, load_segmenter
+from surgvil_label.segment.train import iou_per_class
+
+
+@pytest.fixture(scope="module")
+def model():
+    return for_inference(load_segmenter())
+
+
+def test_inference_copy_gives_the_same_logits():
+    torch.manual_seed(0)
+    model = Segmenter().eval()
+    for module in model.modules():  # non-trivial norms, so the folding is exercised
+        if isinstance(module, torch.nn.BatchNorm2d):
+            module.running_mean.uniform_(-1, 1)
+            module.running_var.uniform_(0.5, 2)
+    x = torch.rand(2, 3, 64, 96) * 255
+    with torch.inference_mode():
+        assert torch.allclose(for_inference(model)(x), model(x), atol=1e-4)
+
+
+@pytest.mark.parametrize("instrument, seed", [("lnd", 800500), ("mcs", 800501)])
+def test_shipped_checkpoint_finds_the_tool_in_a_held_out_episode(synth_episode, model, instrument, seed):
+    episode = synth_episode(instrument=instrument, seed=seed, frames=4, width=960, height=540, needle=True)
+    frames = read_episode(episode)
+    predicted = np.stack(list(segment_frames(model, frames.images, batch_size=4)))
+    assert predicted.shape == frames.labels.shape and predicted.dtype == np.uint8
+    assert iou_per_class(predicted, frames.labels)["tool"] >= 0.8
+
+
+def test_segment_writes_one_mask_per_frame_of_the_range(synth_episode, tmp_path, capsys):
+    episode = synth_episode(instrument="mcs", seed=800502, frames=8)
+    out = tmp_path / "masks"
+    assert commands.main(["segment", str(episode / "video.mp4"), "--out", str(out), "--start", "2", "--end", "7"]) == 0
+    masks = sorted(out.glob("*.png"))
+    assert [p.name for p in masks] == [f"{i:06d}.png" for i in range(5)]
+    labels = np.stack([cv2.imread(str(p), cv2.IMREAD_UNCHANGED) for p in masks])
+    assert labels.shape == (5, 180, 320) and labels.dtype == np.uint8
+    assert set(np.unique(labels)) <= {0, 1, 2} and (labels == 1).any()
+    truth = np.stack([cv2.imread(str(episode / "masks" / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED) for i in range(2, 7)])
+    assert iou_per_class(labels, truth)["tool"] > 0.5  # frame i of the range is video frame start + i
+    captured = capsys.readouterr()
+    assert "5 masks" in captured.out and "segment: 5/5 frames" in captured.err
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--start", "5", "--end", "99"], r"frame range \[5, 99\) is outside its 8 frames"),
+    (["--start", "4", "--end", "4"], r"frame range \[4, 4\)"),
+    (["--checkpoint", "nowhere.safetensors"], "checkpoint not found"),
+    (["--device", "nodevice"], "is not usable here"),
+])
+def test_bad_segment_input_exits_2_with_the_reason(synth_episode, tmp_path, capsys, args, message):
+    episode = synth_episode(instrument="mcs", seed=800502, frames=8)
+    out = tmp_path / "masks"
+    assert commands.main(["segment", str(episode / "video.mp4"), "--out", str(out), *args]) == 2
+    err = capsys.readouterr().err
+    assert "surgvil-label segment: error:" in err
+    assert re.search(message, err), err
+    assert not out.exists()
+
+
+def test_unreadable_video_is_refused(tmp_path, capsys):
+    video = tmp_path / "clip.mp4"
+    video.write_bytes(b"not a video")
+    assert commands.main(["segment", str(video), "--out", str(tmp_path / "masks")]) == 2
+    assert "clip.mp4: not a readable video" in capsys.readouterr().err
+
+
+def test_existing_mask_folder_is_kept(synth_episode, tmp_path, capsys):
+    episode = synth_episode(instrument="mcs", seed=800502, frames=8)
+    out = tmp_path / "masks"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    assert commands.main(["segment", str(episode / "video.mp4"), "--out", str(out)]) == 2
+    assert "exists and is not empty" in capsys.readouterr().err
+    assert (out / "keep.txt").read_text() == "mine"

@@ -1,0 +1,63 @@
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from surgvil_label.segment.model import Segmenter, SegmenterConfig, checkpoint_info, load_segmenter, save_segmenter
+
+
+def test_logits_have_one_channel_per_class_at_input_size():
+    model = Segmenter().eval()
+    with torch.inference_mode():
+        logits = model(torch.rand(2, 3, 64, 96) * 255)
+    assert logits.shape == (2, 3, 64, 96)
+    assert torch.isfinite(logits).all()
+
+
+def test_input_not_a_multiple_of_32_is_refused():
+    with pytest.raises(ValueError, match="multiples of 32"):
+        Segmenter()(torch.zeros(1, 3, 60, 96))
+
+
+def test_checkpoint_is_small_and_round_trips(tmp_path):
+    model = Segmenter(SegmenterConfig(width_mult=0.5)).eval()
+    assert sum(p.numel() for p in model.parameters()) < 2_500_000
+    path = tmp_path / "seg.safetensors"
+    save_segmenter(model, path, {"trained": {"steps": 0}})
+    assert path.stat().st_size < 10 * 2**20
+    assert checkpoint_info(path)["config"] == model.config.to_dict()
+    loaded = load_segmenter(path)
+    x = torch.rand(1, 3, 64, 64) * 255
+    with torch.inference_mode():
+        assert torch.equal(loaded(x), model(x))
+
+
+def test_missing_or_corrupt_checkpoint_says_what_to_do(tmp_path):
+    with pytest.raises(ValueError, match="checkpoint not found"):
+        load_segmenter(tmp_path / "none.safetensors")
+    path = tmp_path / "bad.safetensors"
+    save_segmenter(Segmenter(), path, {})
+    path.write_bytes(b"not weights")
+    with pytest.raises(ValueError, match="not a segmenter checkpoint"):
+        load_segmenter(path)
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("width_mult", 2.0, "width_mult"), ("work_width", 300, "multiple of 32"), ("decoder_channels", (8, 8), "5 positive"),
+])
+def test_config_rejects_bad_values(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        SegmenterConfig(**{field: value})
+
+
+def test_work_size_keeps_the_aspect():
+    assert SegmenterConfig(work_width=320).work_size(960, 540) == (320, 180)
+    assert SegmenterConfig(work_width=320).work_size(640, 480) == (320, 240)
+
+
+def test_package_import_loads_no_torch_until_a_name_is_used():
+    code = ("import sys, surgvil_label.segment as s; assert 'torch' not in sys.modules; "
+            "s.segment_video; assert 'torch' in sys.modules")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
