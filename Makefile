@@ -19,6 +19,8 @@ $(STAMP): pyproject.toml constraints.txt
 
 run: setup
 	$(VENV)/bin/surgvil-label demo --out $(DATA)/demo
+	$(VENV)/bin/surgvil-label label $(DATA)/demo/video.mp4 --instrument lnd --camera $(DATA)/demo/camera.json \
+		--task "pick up the needle" --out $(DATA)/demo-episode --overwrite
 
 test: setup
 	@scripts/system-deps.sh --test
@@ -31,6 +33,8 @@ benchmark: setup
 	$(VENV)/bin/python benchmarks/synth_speed.py
 	$(VENV)/bin/python benchmarks/render_speed.py --fitting-only
 	$(VENV)/bin/python benchmarks/pose_accuracy.py
+	$(VENV)/bin/python benchmarks/segmentation.py --poses
+	$(VENV)/bin/python benchmarks/needle_accuracy.py
 
 clean:
-	rm -rf $(VENV) $(DATA)/demo
+	rm -rf $(VENV) $(DATA)/demo $(DATA)/demo-episode

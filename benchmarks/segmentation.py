@@ -1,17 +1,22 @@
 """Segmentation accuracy and speed on held-out synthetic episodes (seeds 800000+, never trained on).
 
     python benchmarks/segmentation.py [--episodes 4] [--frames 30] [--size 960x540] [--checkpoint CKPT] [--threads N]
+                                      [--poses]
 
-Prints tool and needle IoU per episode and over all frames (at the frame size), and
-frames/s of the network alone at the working resolution and of the whole
-decode-resize-segment-upsample path.
+Prints tool and needle IoU per episode and over all frames (at the frame size), the
+needle centre and tangent errors from the first predicted mask, frames/s of the network
+alone at the working resolution and of the whole decode-resize-segment-upsample path,
+and with `--poses` the pose errors of fits from predicted masks beside fits from the
+ground-truth ones.
 """
 
 import argparse
+import json
 import tempfile
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
@@ -19,6 +24,7 @@ from surgvil_label.segment.augment import pad_to_stride
 from surgvil_label.segment.data import BENCHMARK_SEEDS, FrameSet, read_episode, to_working
 from surgvil_label.segment.infer import for_inference, segment_frames
 from surgvil_label.segment.model import load_segmenter
+from surgvil_label.segment.needle import needle_errors, needle_pose
 from surgvil_label.segment.train import iou_per_class
 from surgvil_label.synth import SynthConfig, synthesize_episode
 
@@ -59,6 +65,7 @@ def main() -> None:
     parser.add_argument("--checkpoint", type=Path, default=None, help="default: the shipped segmenter")
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    parser.add_argument("--poses", action="store_true", help="also fit every episode from predicted and true masks")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -75,15 +82,52 @@ def main() -> None:
         started = time.perf_counter()
         results = predicted_masks(model, folders, args.batch_size)
         total_fps = sum(len(f) for f, _ in results) / (time.perf_counter() - started)
+        needles = [_needle_line(folder, predicted[0]) for folder, (_, predicted) in zip(folders, results)]
+        poses = [_pose_errors(folder, predicted) for folder, (_, predicted) in zip(folders, results)] if args.poses else []
     work_w, work_h = model.config.work_size(width, height)
     print(f"segmentation, {args.episodes} held-out episodes x {args.frames} frames at {width}x{height}, "
           f"working size {work_w}x{work_h}, {torch.get_num_threads()} torch threads")
     for label, (frames, predicted) in zip(labels, results):
         print(f"  {label:24s} {_iou_line(iou_per_class(predicted, frames.labels))}")
+    for label, line in zip(labels, needles):
+        if line:
+            print(f"  {label:24s} needle from the first predicted mask: {line}")
     everything = iou_per_class(np.concatenate([p for _, p in results]), np.concatenate([f.labels for f, _ in results]))
     print(f"  {'all frames':24s} {_iou_line(everything)}")
     print(f"  network alone: {network_fps(model, results[0][0].images, args.batch_size):.1f} frames/s at {work_w}x{work_h}")
     print(f"  end to end (decode, resize, network, upsample, argmax): {total_fps:.1f} frames/s at {width}x{height}")
+    if poses:
+        print("pose errors, median over all frames: predicted masks / ground-truth masks")
+        for key in poses[0][0]:
+            unit, scale = ("mm", 1000.0) if key.endswith("_m") else ("deg", 1.0)
+            pred, true = (np.median(np.concatenate([p[i][key] for p in poses])) * scale for i in (0, 1))
+            print(f"  {key.rsplit('_', 1)[0]:10s} ({unit}) {pred:7.2f} / {true:7.2f}")
+
+
+def _needle_line(folder: Path, first_labels: np.ndarray) -> str | None:
+    truth = json.loads((folder / "gt.json").read_text())["needle"]
+    if truth is None:
+        return None
+    pose = needle_pose(first_labels.astype(np.uint8))
+    if pose.centre is None:
+        return f"not found ({pose.reason})"
+    centre, tangent = needle_errors(pose, truth)
+    return f"centre {centre:.2f} px, tangent {tangent:.2f} deg"
+
+
+def _pose_errors(folder: Path, predicted: np.ndarray) -> tuple[dict, dict]:
+    """Pose errors of the fit from the predicted masks and of the fit from the true ones."""
+    from surgvil_label.pose.accuracy import pose_errors
+    from surgvil_label.pose.episode import fit_video, load_camera
+
+    masks = folder / "predicted-masks"
+    masks.mkdir()
+    for k, labels in enumerate(predicted):
+        cv2.imwrite(str(masks / f"{k:06d}.png"), labels.astype(np.uint8))
+    gt = json.loads((folder / "gt.json").read_text())
+    camera = load_camera(folder / "camera.json")
+    return tuple(pose_errors(fit_video(folder / "video.mp4", gt["instrument"], camera, m), gt)
+                 for m in (masks, folder / "masks"))
 
 
 def _iou_line(iou: dict) -> str:
