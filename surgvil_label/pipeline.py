@@ -19,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from surgvil_label.files import write_json
+from surgvil_label.files import staged_dir, write_json
 from surgvil_label.instruments import available_instruments
 from surgvil_label.video import Camera, probe_video
 
@@ -96,12 +96,9 @@ def import_masks(folder: str | Path, masks: str | Path) -> None:
     folder, episode = Path(folder), load_episode(folder)
     camera = Camera.load(folder / "camera.json")
     files = mask_files(masks, 0, episode.frames, (camera.width, camera.height))
-    stage = folder / ".masks.partial"
-    shutil.rmtree(stage, ignore_errors=True)
-    stage.mkdir(parents=True)
-    for f in files:
-        shutil.copyfile(f, stage / f.name)
-    _replace_dir(stage, folder / "masks")
+    with staged_dir(folder / "masks", overwrite=True) as stage:
+        for f in files:
+            shutil.copyfile(f, stage / f.name)
 
 
 def run_segment(folder: str | Path, progress: StageProgress | None = None, device: str = "cpu",
@@ -176,16 +173,6 @@ def label(folder: str | Path, video: str | Path, instrument: str, task: str, cam
 
 def _stage(progress: StageProgress | None, name: str):
     return None if progress is None else (lambda done, total: progress(name, done, total))
-
-
-def _replace_dir(stage: Path, target: Path) -> None:
-    """Moves a finished staging folder onto `target`, replacing what was there."""
-    old = target.with_name(f".{target.name}.old")
-    shutil.rmtree(old, ignore_errors=True)
-    if target.exists():
-        target.rename(old)
-    stage.rename(target)
-    shutil.rmtree(old, ignore_errors=True)
 
 
 __all__ = ["STAGES", "Episode", "create_episode", "import_masks", "label", "load_episode", "plan_episode", "run_fit",

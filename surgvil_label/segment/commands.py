@@ -1,13 +1,10 @@
 """`surgvil-label train-segmenter` and `surgvil-label segment`: argument parsing and printing only.
 
-`add_commands` registers both on the main CLI's subparsers; `python -m
-surgvil_label.segment.commands ...` runs them on their own.
+`add_commands` registers both on the main CLI's subparsers.
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 
 from surgvil_label.terminal import check_device, progress_bar
@@ -75,18 +72,3 @@ def _segment(args) -> int:
                            batch_size=args.batch_size, progress=progress_bar("segment"), overwrite=args.overwrite)
     print(f"{result.path}: {result.frames} masks in {result.seconds:.1f} s ({result.frames / result.seconds:.1f} frames/s)")
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m surgvil_label.segment.commands", description=__doc__)
-    add_commands(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    try:
-        return args.run(args)
-    except (ValueError, FileExistsError) as e:
-        print(f"surgvil-label {args.command}: error: {e}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from surgvil_label.segment import commands
+from surgvil_label.cli import main
 from surgvil_label.segment.data import read_episode
 from surgvil_label.segment.infer import for_inference, segment_frames
 from surgvil_label.segment.model import Segmenter, load_segmenter
@@ -41,7 +41,7 @@ def test_shipped_checkpoint_finds_the_tool_in_a_held_out_episode(synth_episode, 
 def test_segment_writes_one_mask_per_frame_of_the_range(synth_episode, tmp_path, capsys):
     episode = synth_episode(instrument="mcs", seed=800502, frames=8)
     out = tmp_path / "masks"
-    assert commands.main(["segment", str(episode / "video.mp4"), "--out", str(out), "--start", "2", "--end", "7"]) == 0
+    assert main(["segment", str(episode / "video.mp4"), "--out", str(out), "--start", "2", "--end", "7"]) == 0
     masks = sorted(out.glob("*.png"))
     assert [p.name for p in masks] == [f"{i:06d}.png" for i in range(5)]
     labels = np.stack([cv2.imread(str(p), cv2.IMREAD_UNCHANGED) for p in masks])
@@ -62,7 +62,7 @@ def test_segment_writes_one_mask_per_frame_of_the_range(synth_episode, tmp_path,
 def test_bad_segment_input_exits_2_with_the_reason(synth_episode, tmp_path, capsys, args, message):
     episode = synth_episode(instrument="mcs", seed=800502, frames=8)
     out = tmp_path / "masks"
-    assert commands.main(["segment", str(episode / "video.mp4"), "--out", str(out), *args]) == 2
+    assert main(["segment", str(episode / "video.mp4"), "--out", str(out), *args]) == 2
     err = capsys.readouterr().err
     assert "surgvil-label segment: error:" in err
     assert re.search(message, err), err
@@ -72,7 +72,7 @@ def test_bad_segment_input_exits_2_with_the_reason(synth_episode, tmp_path, caps
 def test_unreadable_video_is_refused(tmp_path, capsys):
     video = tmp_path / "clip.mp4"
     video.write_bytes(b"not a video")
-    assert commands.main(["segment", str(video), "--out", str(tmp_path / "masks")]) == 2
+    assert main(["segment", str(video), "--out", str(tmp_path / "masks")]) == 2
     assert "clip.mp4: not a readable video" in capsys.readouterr().err
 
 
@@ -81,6 +81,6 @@ def test_existing_mask_folder_is_kept(synth_episode, tmp_path, capsys):
     out = tmp_path / "masks"
     out.mkdir()
     (out / "keep.txt").write_text("mine")
-    assert commands.main(["segment", str(episode / "video.mp4"), "--out", str(out)]) == 2
+    assert main(["segment", str(episode / "video.mp4"), "--out", str(out)]) == 2
     assert "exists and is not empty" in capsys.readouterr().err
     assert (out / "keep.txt").read_text() == "mine"
