@@ -41,7 +41,9 @@ def shaft_axis_from_mask(tool: np.ndarray, K: np.ndarray, radius: float = SHAFT_
         return None
     centre, along, half_width = ridge
     distal = _distal_direction(tool, centre, along, half_width)
-    edges = _edge_lines(tool, centre, along, half_width, distal)
+    # A shaft width short of the tube's end keeps the clevis out of the edge lines; a shaft
+    # seen steeply, cut short by the border, may show too little tube for that margin.
+    edges = next((e for margin in (2.0, 1.0) if (e := _edge_lines(tool, centre, along, half_width, distal, margin))), None)
     if edges is None:
         return None
     (line_a, line_b), residual = edges
@@ -76,11 +78,11 @@ def _ridge(tool: np.ndarray):
     return centre, axes[0], peak
 
 
-def _edge_lines(tool, centre, along, half_width, distal):
+def _edge_lines(tool, centre, along, half_width, distal, margin: float = 2.0):
     """Two image lines (a, b, c) with a x + b y + c = 0 along the shaft's silhouette.
 
-    Only contour points of the shaft tube count: between where it enters and a shaft width
-    short of its distal end, away from the image border.
+    Only contour points of the shaft tube count: between where it enters and `margin` half
+    widths short of its distal end, away from the image border.
     """
     contours, _ = cv2.findContours(tool.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     points = np.concatenate([c[:, 0, :] for c in contours]).astype(float)
@@ -91,7 +93,7 @@ def _edge_lines(tool, centre, along, half_width, distal):
     h, w = tool.shape
     inside = (points[:, 0] > 1) & (points[:, 0] < w - 2) & (points[:, 1] > 1) & (points[:, 1] < h - 2)
     end = _tube_end(tool, centre, distal, half_width)
-    before_end = (points - end) @ distal < -2.0 * half_width
+    before_end = (points - end) @ distal < -margin * half_width
     points = points[inside & before_end & parallel]
     normal = np.array([-along[1], along[0]])
     offset = (points - centre) @ normal
