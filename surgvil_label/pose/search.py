@@ -22,6 +22,7 @@ CHUNK = 256  # hypotheses per render call, bounds memory
 WRIST_STEPS = np.radians([-24.0, -12.0, 0.0, 12.0, 24.0])
 JAW_STEPS = np.radians([-20.0, -10.0, 0.0, 10.0, 20.0])
 ROLL_STEPS = np.radians([-12.0, 0.0, 12.0])
+GRID = np.array(list(itertools.product(ROLL_STEPS, WRIST_STEPS, WRIST_STEPS, JAW_STEPS)))
 RERANKED = 8
 STEP_PENALTY = 0.005  # loss per squared radian of step: a 24 deg step costs 0.0009
 
@@ -46,8 +47,7 @@ def local_grid(T: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Te
     roll, pitch, yaw, jaw, radians."""
     from surgvil_label.pose.frames import roll_about_shaft
 
-    steps = torch.as_tensor(np.array(list(itertools.product(ROLL_STEPS, WRIST_STEPS, WRIST_STEPS, JAW_STEPS))),
-                            device=T.device, dtype=T.dtype)
+    steps = torch.as_tensor(GRID, device=T.device, dtype=T.dtype)
     T_grid = T @ roll_about_shaft(steps[:, 0])
     return T_grid, q + steps[:, 1:], steps
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 from collections.abc import Iterator
 from dataclasses import dataclass
 from fractions import Fraction
@@ -76,9 +77,23 @@ def read_frames(path: str | Path, start: int = 0, end: int | None = None) -> Ite
 
 
 def probe_video(path: str | Path) -> VideoInfo:
-    """Counts frames by decoding (container headers can lie) and reads size, fps, codec."""
+    """Counts frames by decoding (container headers can lie) and reads size, fps, codec.
+
+    Decoding a long video takes a while and every stage of an episode checks its video, so
+    the answer is kept per file (path, modification time and size).
+    """
+    path = Path(path)
     try:
-        container = av.open(str(path))
+        stat = path.stat()
+    except OSError as e:
+        raise ValueError(f"{path.name}: not a readable video ({e.strerror})") from None
+    return _probe(str(path.resolve()), stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=256)
+def _probe(path: str, mtime_ns: int, size: int) -> VideoInfo:
+    try:
+        container = av.open(path)
     except av.error.FFmpegError as e:
         raise ValueError(f"{Path(path).name}: not a readable video ({e})") from None
     with container:
