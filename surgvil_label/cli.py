@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from importlib.metadata import entry_points
 from pathlib import Path
 
 from surgvil_label.instruments import available_instruments
@@ -77,6 +78,8 @@ def _parser() -> argparse.ArgumentParser:
     label.set_defaults(run=_label)
 
     add_commands(commands)
+    for plugin in entry_points(group="surgvil_label.commands"):  # the service's commands, where installed
+        plugin.load()(commands)
 
     demo = commands.add_parser("demo", help="write a demo episode (a synthetic needle-driver clip)")
     demo.add_argument("--out", type=Path, default=Path("data/demo"))

@@ -148,6 +148,26 @@ def run_overlay(folder: str | Path, progress: StageProgress | None = None, devic
                   progress=_stage(progress, "overlay"))
 
 
+def quality_summary(folder: str | Path) -> dict:
+    """What a reviewer sorts and filters by, from poses.json and needle.json."""
+    folder = Path(folder)
+    poses = json.loads((folder / "poses.json").read_text())
+    frames = poses["frames"]
+    confidences = sorted(f["confidence"] for f in frames)
+    dice = [f["quality"]["dice"] for f in frames if f["quality"].get("dice") is not None]
+    needle = folder / "needle.json"
+    return {
+        "frames": len(frames),
+        "mean_confidence": round(sum(confidences) / max(len(frames), 1), 4),
+        "min_confidence": confidences[0] if confidences else None,
+        "mean_dice": round(sum(dice) / len(dice), 4) if dice else None,
+        "low_confidence_frames": len(poses["low_confidence_frames"]),
+        "flagged_frames": sum(1 for f in frames if f["flags"]),
+        "needle_seen": needle.exists() and json.loads(needle.read_text()).get("needle") is not None,
+        "fit_frames_per_second": poses["fit"]["frames_per_second"],
+    }
+
+
 def label(folder: str | Path, video: str | Path, instrument: str, task: str, camera: Camera | None = None,
           start: int = 0, end: int | None = None, masks: str | Path | None = None,
           progress: StageProgress | None = None, device: str = "cpu", calibrate_depth: bool = True) -> dict:
@@ -175,5 +195,5 @@ def _stage(progress: StageProgress | None, name: str):
     return None if progress is None else (lambda done, total: progress(name, done, total))
 
 
-__all__ = ["STAGES", "Episode", "create_episode", "import_masks", "label", "load_episode", "plan_episode", "run_fit",
+__all__ = ["STAGES", "Episode", "create_episode", "import_masks", "label", "load_episode", "plan_episode", "quality_summary", "run_fit",
            "run_needle", "run_overlay", "run_segment", "write_episode"]

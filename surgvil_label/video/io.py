@@ -76,6 +76,24 @@ def read_frames(path: str | Path, start: int = 0, end: int | None = None) -> Ite
                 yield frame.to_ndarray(format="rgb24")
 
 
+def read_frame(path: str | Path, index: int) -> np.ndarray:
+    """The RGB uint8 frame (H, W, 3) with this index, found by seeking to the keyframe before it."""
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        rate, base, first = stream.average_rate or stream.guessed_rate, stream.time_base, stream.start_time or 0
+        if rate and base and index > 0:
+            container.seek(first + int(index / rate / base), stream=stream, backward=True)
+        for frame in container.decode(stream):
+            at = round(float((frame.pts - first) * base * rate)) if frame.pts is not None and rate else None
+            if at is None:
+                break  # no timestamps to go by: count frames from the start instead
+            if at >= index:
+                return frame.to_ndarray(format="rgb24")
+    for frame in read_frames(path, index, index + 1):
+        return frame
+    raise ValueError(f"{Path(path).name}: no frame {index}")
+
+
 def probe_video(path: str | Path) -> VideoInfo:
     """Counts frames by decoding (container headers can lie) and reads size, fps, codec.
 
@@ -100,6 +118,11 @@ def _probe(path: str, mtime_ns: int, size: int) -> VideoInfo:
         if not container.streams.video:
             raise ValueError(f"{Path(path).name}: no video stream; use an H.264/H.265/AV1/VP9 file")
         stream = container.streams.video[0]
-        frames = sum(1 for _ in container.decode(stream))
+        try:
+            frames = sum(1 for _ in container.decode(stream))
+        except av.error.FFmpegError as e:
+            raise ValueError(f"{Path(path).name}: the video stream does not decode ({e})") from None
+        if frames == 0:
+            raise ValueError(f"{Path(path).name}: the video stream has no frames")
         fps = float(stream.average_rate or stream.guessed_rate or 0)
         return VideoInfo(frames, fps, stream.codec_context.width, stream.codec_context.height, stream.codec_context.name)

@@ -1,0 +1,72 @@
+"""Dependencies the routes share: settings, a database session, storage, the caller's token."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from sqlalchemy.exc import OperationalError
+from sqlalchemy.orm import Session
+
+from api.auth import allows, find_token
+from api.config import Settings
+from api.db import session_factory
+from api.models import Token
+from api.storage import Storage
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+
+
+def get_db(settings: SettingsDep) -> Iterator[Session]:
+    with session_factory(settings.database)() as session:
+        try:
+            yield session
+        except OperationalError as e:
+            raise HTTPException(503, f"the database is unreachable ({e.orig}); try again shortly") from None
+
+
+SessionDep = Annotated[Session, Depends(get_db)]
+
+
+def get_storage(settings: SettingsDep) -> Storage:
+    return Storage(settings.data_dir)
+
+
+StorageDep = Annotated[Storage, Depends(get_storage)]
+
+_bearer = HTTPBearer(auto_error=False, description="an API token from `surgvil-label token create`")
+
+
+def get_token(session: SessionDep,
+              credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> Token:
+    if credentials is None:
+        raise HTTPException(401, "send an API token: 'Authorization: Bearer <token>'",
+                            headers={"WWW-Authenticate": "Bearer"})
+    token = find_token(session, credentials.credentials)
+    if token is None:
+        raise HTTPException(401, "unknown or revoked token", headers={"WWW-Authenticate": "Bearer"})
+    return token
+
+
+def require(action: str):
+    """A dependency that lets the request through only for a token whose role allows `action`."""
+
+    def check(token: Annotated[Token, Depends(get_token)]) -> Token:
+        if not allows(token.role, action):
+            raise HTTPException(403, f"a {token.role} token may not {action}; ask an admin for a token that may")
+        return token
+
+    return check
+
+
+Reader = Annotated[Token, Depends(require("read"))]
+Uploader = Annotated[Token, Depends(require("upload"))]
+Reviewer = Annotated[Token, Depends(require("review"))]
+Admin = Annotated[Token, Depends(require("admin"))]

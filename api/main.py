@@ -1,0 +1,38 @@
+"""The FastAPI application: `create_app(settings)`; uvicorn serves `api.main:app`."""
+
+from __future__ import annotations
+
+from contextlib import asynccontextmanager
+
+from fastapi import APIRouter, FastAPI
+
+from api.config import Settings, get_settings
+from api.db import migrate
+from api.routes import episodes, health, tokens, videos
+from api.storage import Storage
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        from workers.celery_app import ensure_broker_folders
+
+        migrate(settings.database)
+        ensure_broker_folders(settings)
+        Storage(settings.data_dir).clear_partial_uploads()  # left by a process stopped mid-upload
+        yield
+
+    from workers.celery_app import make_celery
+
+    app = FastAPI(title="surgvil-label", version="0.1.0", lifespan=lifespan,
+                  description="Weak robot-action labels from surgical video: upload, label, review, export.")
+    app.state.settings = settings
+    app.state.celery = make_celery(settings)
+    v1 = APIRouter(prefix="/api/v1")
+    for module in (videos, episodes, tokens):
+        v1.include_router(module.router)
+    app.include_router(v1)
+    app.include_router(health.router)
+    return app

@@ -1,0 +1,110 @@
+"""/api/v1/episodes: list, show, artifacts, re-run, review."""
+
+from __future__ import annotations
+
+
+import cv2
+from fastapi import APIRouter, HTTPException, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import FileResponse
+from sqlalchemy import func, select
+
+from api.deps import Reader, Reviewer, SessionDep, StorageDep, Uploader
+from api.lifecycle import Conflict, review
+from api.models import AuditEvent, Episode, Status
+from api.queueing import queue_episodes
+from api.schemas import EpisodePublic, EpisodesPublic, EventPublic, ReviewCreate
+from api.serialize import episode_public
+from surgvil_label.video import read_frame
+
+router = APIRouter(prefix="/episodes", tags=["episodes"])
+
+
+@router.get("", response_model=EpisodesPublic)
+def list_episodes(session: SessionDep, _: Reader, status: Status | None = None, video_id: int | None = None,
+                  page: int = Query(1, ge=1), page_size: int = Query(50, ge=1, le=500)):
+    query = select(Episode)
+    if status is not None:
+        query = query.where(Episode.status == status)
+    if video_id is not None:
+        query = query.where(Episode.video_id == video_id)
+    total = session.scalar(select(func.count()).select_from(query.subquery()))
+    rows = session.scalars(query.order_by(Episode.id).offset((page - 1) * page_size).limit(page_size))
+    return EpisodesPublic(items=[episode_public(e) for e in rows], total=total, page=page, page_size=page_size)
+
+
+@router.get("/{episode_id}", response_model=EpisodePublic)
+def get_episode(episode_id: int, session: SessionDep, _: Reader):
+    return episode_public(_episode(session, episode_id))
+
+
+@router.get("/{episode_id}/poses")
+def get_poses(episode_id: int, session: SessionDep, storage: StorageDep, _: Reader) -> Response:
+    """The episode's poses.json (DESIGN.md, "Stage contracts")."""
+    path = storage.episode_dir(_episode(session, episode_id).id) / "poses.json"
+    if not path.exists():
+        raise HTTPException(404, f"episode {episode_id} has no poses yet; wait until it is labeled")
+    return FileResponse(path, media_type="application/json")
+
+
+@router.get("/{episode_id}/masks/{index}.png", response_class=FileResponse)
+def get_mask(episode_id: int, index: int, session: SessionDep, storage: StorageDep, _: Reader):
+    episode = _episode(session, episode_id)
+    _check_index(episode, index)
+    path = storage.episode_dir(episode.id) / "masks" / f"{index:06d}.png"
+    if not path.exists():
+        raise HTTPException(404, f"episode {episode_id} has no masks yet")
+    return FileResponse(path, media_type="image/png")
+
+
+@router.get("/{episode_id}/frames/{index}.jpg", response_class=Response)
+async def get_frame(episode_id: int, index: int, session: SessionDep, storage: StorageDep, _: Reader):
+    """Frame `index` of the episode (0 is its first frame) as JPEG."""
+    episode = _episode(session, episode_id)
+    _check_index(episode, index)
+    rgb = await run_in_threadpool(read_frame, storage.video(episode.video.path), episode.start + index)
+    ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 90])
+    return Response(jpeg.tobytes(), media_type="image/jpeg")
+
+
+@router.post("/{episode_id}/rerun", response_model=EpisodePublic, responses={409: {"description": "still running"}})
+def rerun_episode(episode_id: int, request: Request, session: SessionDep, token: Uploader):
+    episode = _episode(session, episode_id)
+    try:
+        queue_episodes(request.app.state.celery, session, [episode], token.name)
+    except Conflict as e:
+        raise HTTPException(409, str(e)) from None
+    return episode_public(episode)
+
+
+@router.post("/{episode_id}/review", response_model=EventPublic, status_code=201,
+             responses={409: {"description": "not labeled yet"}})
+def review_episode(episode_id: int, body: ReviewCreate, session: SessionDep, token: Reviewer):
+    episode = _episode(session, episode_id)
+    try:
+        event = review(session, episode, body.decision, body.reason, token.name)
+    except Conflict as e:
+        raise HTTPException(409, str(e)) from None
+    except ValueError as e:
+        raise HTTPException(422, str(e)) from None
+    session.commit()
+    return event
+
+
+@router.get("/{episode_id}/events", response_model=list[EventPublic])
+def list_events(episode_id: int, session: SessionDep, _: Reader):
+    """The episode's audit trail, oldest first: state changes and review decisions with who and when."""
+    _episode(session, episode_id)
+    return session.scalars(select(AuditEvent).where(AuditEvent.episode_id == episode_id).order_by(AuditEvent.id))
+
+
+def _episode(session, episode_id: int) -> Episode:
+    episode = session.get(Episode, episode_id)
+    if episode is None:
+        raise HTTPException(404, f"no episode {episode_id}")
+    return episode
+
+
+def _check_index(episode: Episode, index: int) -> None:
+    if not 0 <= index < episode.end - episode.start:
+        raise HTTPException(404, f"episode {episode.id} has frames 0..{episode.end - episode.start - 1}")

@@ -1,0 +1,100 @@
+"""What the API returns and accepts (OpenAPI at /docs)."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class Progress(BaseModel):
+    stage: str | None
+    done: int
+    total: int
+
+
+class EpisodePublic(BaseModel):
+    id: int
+    video_id: int
+    start: int
+    end: int
+    status: str
+    progress: Progress
+    error: str | None
+    quality: dict | None
+    created_at: dt.datetime
+    updated_at: dt.datetime
+
+
+class EpisodesPublic(BaseModel):
+    items: list[EpisodePublic]
+    total: int
+    page: int
+    page_size: int
+
+
+class VideoPublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    sha256: str
+    filename: str
+    size_bytes: int
+    frames: int
+    fps: float
+    width: int
+    height: int
+    codec: str
+    instrument: str
+    task: str
+    camera: dict
+    camera_estimated: bool
+    uploaded_by: str
+    created_at: dt.datetime
+    episodes: list[EpisodePublic]
+
+
+class VideosPublic(BaseModel):
+    items: list[VideoPublic]
+    total: int
+    page: int
+    page_size: int
+
+
+class EpisodesCreate(BaseModel):
+    episodes: list[tuple[int, int]] = Field(min_length=1, description="[start, end) frame ranges")
+
+
+class ReviewCreate(BaseModel):
+    decision: Literal["accept", "reject"]
+    reason: str | None = Field(None, max_length=2000, description="required to reject")
+
+
+class EventPublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    at: dt.datetime
+    actor: str
+    action: str
+    detail: dict
+
+
+class TokenCreate(BaseModel):
+    role: Literal["admin", "uploader", "reviewer", "consumer"]
+    name: str = Field(min_length=1, max_length=128)
+
+
+class TokenCreated(BaseModel):
+    id: int
+    name: str
+    role: str
+    token: str = Field(description="shown this once; only its hash is stored")
+
+
+class Health(BaseModel):
+    status: Literal["ok", "degraded"]
+    database: str
+    broker: str
+    storage: str

@@ -1,0 +1,68 @@
+"""The data folder: content-addressed videos, one folder per episode, uploads in progress.
+
+    data/videos/ab/<sha256>.<ext>   each distinct file once, whoever uploaded it
+    data/episodes/<id>/             the episode folder of DESIGN.md (episode.json, masks/, poses.json ...)
+    data/uploads/<random>.part      an upload being received; renamed into videos/ or deleted
+
+Names under data/ come from hashes and ids only, never from what a client sent.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import uuid
+from pathlib import Path
+
+# PyAV container names -> the extension players expect; anything else keeps a neutral one.
+EXTENSIONS = {"mov,mp4,m4a,3gp,3g2,mj2": ".mp4", "matroska,webm": ".mkv", "avi": ".avi", "mpegts": ".ts"}
+
+
+class Storage:
+    def __init__(self, root: Path):
+        self.root = Path(root)
+
+    def upload_path(self) -> Path:
+        folder = self.root / "uploads"
+        folder.mkdir(parents=True, exist_ok=True)
+        return folder / f"{uuid.uuid4().hex}.part"
+
+    def keep_video(self, received: Path, sha256: str, container: str) -> Path:
+        """Moves a received upload to its content address; a copy already there wins. Returns it relative."""
+        relative = Path("videos") / sha256[:2] / f"{sha256}{EXTENSIONS.get(container, '.video')}"
+        target = self.root / relative
+        if target.exists():
+            received.unlink(missing_ok=True)
+        else:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(received, target)
+        return relative
+
+    def video(self, relative: str) -> Path:
+        return self.root / relative
+
+    def drop_video(self, relative: str) -> None:
+        (self.root / relative).unlink(missing_ok=True)
+
+    def episode_dir(self, episode_id: int) -> Path:
+        return self.root / "episodes" / str(int(episode_id))
+
+    def drop_episode(self, episode_id: int) -> None:
+        shutil.rmtree(self.episode_dir(episode_id), ignore_errors=True)
+
+    def clear_partial_uploads(self) -> int:
+        """Deletes uploads left by a process that stopped mid-upload; returns how many."""
+        parts = list((self.root / "uploads").glob("*.part"))
+        for part in parts:
+            part.unlink(missing_ok=True)
+        return len(parts)
+
+    def writable(self) -> bool:
+        probe = self.root / f".probe-{uuid.uuid4().hex}"
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            probe.write_bytes(b"ok")
+            probe.unlink()
+            return True
+        except OSError:
+            return False
