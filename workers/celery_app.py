@@ -9,7 +9,7 @@ Results go to the database (episode progress and jobs), so there is no result ba
 from __future__ import annotations
 
 from celery import Celery
-from celery.signals import worker_ready
+from celery.signals import worker_process_init, worker_ready
 
 from api.config import Settings, get_settings
 
@@ -65,3 +65,12 @@ def _start_recovery(sender=None, **_) -> None:
     from workers.recovery import start_recovery_thread
 
     start_recovery_thread(app, app.conf.surgvil_settings)
+
+
+@worker_process_init.connect
+def _own_connections(**_) -> None:
+    # The pool's children are forked from a process whose recovery thread holds database
+    # connections; two processes on one connection corrupt its protocol state.
+    from api.db import forget_inherited_connections
+
+    forget_inherited_connections()
