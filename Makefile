@@ -5,7 +5,7 @@ PIP    := $(VENV)/bin/pip
 STAMP  := $(VENV)/.install-stamp
 DATA   ?= data
 
-.PHONY: setup run test test-fast benchmark clean
+.PHONY: setup run label-demo test test-fast benchmark clean
 
 setup: $(STAMP)
 	@scripts/system-deps.sh
@@ -17,7 +17,12 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PIP) install -q -c constraints.txt -e '.[all,dev]'
 	@touch $@
 
+# The service on the embedded default: API on 127.0.0.1:8000, a worker, SQLite and ./data.
 run: setup
+	SURGVIL_DATA_DIR=$(DATA) $(VENV)/bin/surgvil-label serve
+
+# The same pipeline without the service, on one demo clip.
+label-demo: setup
 	$(VENV)/bin/surgvil-label demo --out $(DATA)/demo
 	$(VENV)/bin/surgvil-label label $(DATA)/demo/video.mp4 --instrument lnd --camera $(DATA)/demo/camera.json \
 		--task "pick up the needle" --out $(DATA)/demo-episode --overwrite
@@ -35,6 +40,7 @@ benchmark: setup
 	$(VENV)/bin/python benchmarks/pose_accuracy.py
 	$(VENV)/bin/python benchmarks/segmentation.py --poses
 	$(VENV)/bin/python benchmarks/needle_accuracy.py
+	$(VENV)/bin/python benchmarks/service.py
 
 clean:
-	rm -rf $(VENV) $(DATA)/demo $(DATA)/demo-episode
+	rm -rf $(VENV) $(DATA)

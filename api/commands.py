@@ -72,7 +72,16 @@ def _serve(args) -> int:
 
 def _spawn_worker(settings: Settings) -> subprocess.Popen:
     env = {**os.environ, "SURGVIL_DATA_DIR": str(settings.data_dir)}
-    return subprocess.Popen([sys.executable, "-m", "surgvil_label", "worker"], env=env)
+    return subprocess.Popen([sys.executable, "-m", "surgvil_label", "worker"], env=env, preexec_fn=_die_with_parent)
+
+
+def _die_with_parent() -> None:
+    """Linux: the worker gets SIGTERM when `serve` dies, however it dies, so no worker is left behind."""
+    import ctypes
+    import signal
+
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def _worker(args) -> int:
