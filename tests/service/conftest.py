@@ -164,7 +164,8 @@ def _environment(settings) -> dict:
     return {"SURGVIL_DATA_DIR": str(settings.data_dir), "SURGVIL_DATABASE_URL": settings.database_url,
             "SURGVIL_BROKER_URL": settings.broker_url, "SURGVIL_DEVICE": settings.device,
             "SURGVIL_STALE_JOB_S": str(settings.stale_job_s), "SURGVIL_DEMO": "false",
-            "SURGVIL_VISIBILITY_TIMEOUT_S": str(settings.visibility_timeout_s)}
+            "SURGVIL_VISIBILITY_TIMEOUT_S": str(settings.visibility_timeout_s),
+            "SURGVIL_STAGE_TIME_LIMIT_S": str(settings.stage_time_limit_s)}
 
 
 @pytest.fixture

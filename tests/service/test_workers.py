@@ -115,3 +115,17 @@ def test_a_failed_stage_fails_its_episode_and_the_next_one_still_labels(settings
     assert wait_for(lambda: _settled(client, headers, good), LABELED, "the good episode")["status"] == "labeled"
     rerun = client.post(f"/api/v1/episodes/{noise}/rerun", headers=headers)
     assert rerun.status_code == 200 and rerun.json()["status"] == "queued" and rerun.json()["error"] is None
+
+
+def test_a_stage_past_its_time_limit_is_stopped_and_fails_its_episode(tmp_path, client_for, worker_for, clip):
+    from api.auth import create_token
+
+    settings = make_settings(tmp_path / "data", stage_time_limit_s=4)
+    client = client_for(settings)
+    with session_scope(settings.database) as session:
+        headers = {"Authorization": f"Bearer {create_token(session, 'admin', 'lab admin')}"}
+    worker_for(settings)
+    episode_id = _upload_clip(client, headers, clip)
+    episode = wait_for(lambda: _settled(client, headers, episode_id), LABELED, "the episode to stop")
+    assert episode["status"] == "failed"
+    assert "time limit of 4 s" in episode["error"] and "SURGVIL_STAGE_TIME_LIMIT_S" in episode["error"]
