@@ -69,4 +69,5 @@ def require(action: str):
 Reader = Annotated[Token, Depends(require("read"))]
 Uploader = Annotated[Token, Depends(require("upload"))]
 Reviewer = Annotated[Token, Depends(require("review"))]
+Exporter = Annotated[Token, Depends(require("export"))]
 Admin = Annotated[Token, Depends(require("admin"))]

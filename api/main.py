@@ -1,4 +1,4 @@
-"""The FastAPI application: `create_app(settings)`; uvicorn serves `api.main:app`."""
+"""The FastAPI application: `create_app(settings)` (`uvicorn --factory api.main:create_app`)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from fastapi import APIRouter, FastAPI
 
 from api.config import Settings, get_settings
 from api.db import migrate
-from api.routes import episodes, health, tokens, videos
+from api.routes import episodes, exports, health, tokens, videos
 from api.storage import Storage
 
 
@@ -31,7 +31,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.celery = make_celery(settings)
     v1 = APIRouter(prefix="/api/v1")
-    for module in (videos, episodes, tokens):
+    for module in (videos, episodes, exports, tokens):
         v1.include_router(module.router)
     app.include_router(v1)
     app.include_router(health.router)

@@ -117,6 +117,26 @@ class Job(Base):
     episode: Mapped[Episode] = relationship(back_populates="jobs")
 
 
+class Export(Base):
+    """A dataset built from episodes; immutable once built."""
+
+    __tablename__ = "exports"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(128))
+    format: Mapped[str] = mapped_column(String(16))
+    status: Mapped[str] = mapped_column(String(16), default="queued")  # queued | building | built | failed
+    episode_ids: Mapped[list]
+    progress_done: Mapped[int] = mapped_column(default=0)
+    progress_total: Mapped[int] = mapped_column(default=0)
+    error: Mapped[str | None] = mapped_column(Text)
+    manifest: Mapped[dict | None]
+    archive_bytes: Mapped[int | None] = mapped_column(BigInteger)
+    created_by: Mapped[str] = mapped_column(String(128))
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    updated_at: Mapped[dt.datetime] = mapped_column(default=utcnow, onupdate=utcnow)
+
+
 class Token(Base):
     __tablename__ = "tokens"
 

@@ -81,6 +81,42 @@ class EventPublic(BaseModel):
     detail: dict
 
 
+class ExportFilter(BaseModel):
+    status: Literal["accepted", "labeled"] = "accepted"
+    task: str | None = None
+    instrument: str | None = None
+
+
+class ExportCreate(BaseModel):
+    format: Literal["lerobot", "gr00t"]
+    episode_ids: list[int] | None = Field(None, min_length=1, max_length=100000)
+    filter: ExportFilter = Field(default_factory=ExportFilter)
+    name: str | None = Field(None, max_length=128)
+
+
+class ExportPublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    name: str
+    format: str
+    status: str
+    episode_ids: list[int]
+    progress: Progress
+    error: str | None
+    manifest: dict | None
+    archive_bytes: int | None
+    created_by: str
+    created_at: dt.datetime
+
+
+class ExportsPublic(BaseModel):
+    items: list[ExportPublic]
+    total: int
+    page: int
+    page_size: int
+
+
 class TokenCreate(BaseModel):
     role: Literal["admin", "uploader", "reviewer", "consumer"]
     name: str = Field(min_length=1, max_length=128)

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from api.models import Episode, Video
-from api.schemas import EpisodePublic, Progress, VideoPublic
+from api.models import Episode, Export, Video
+from api.schemas import EpisodePublic, ExportPublic, Progress, VideoPublic
 
 
 def episode_public(episode: Episode) -> EpisodePublic:
@@ -17,3 +17,12 @@ def episode_public(episode: Episode) -> EpisodePublic:
 def video_public(video: Video) -> VideoPublic:
     fields = {name: getattr(video, name) for name in VideoPublic.model_fields if name != "episodes"}
     return VideoPublic(**fields, episodes=[episode_public(e) for e in video.episodes])
+
+
+def export_public(export: Export) -> ExportPublic:
+    return ExportPublic(id=export.id, name=export.name, format=export.format, status=export.status,
+                        episode_ids=export.episode_ids, error=export.error, manifest=export.manifest,
+                        archive_bytes=export.archive_bytes, created_by=export.created_by,
+                        created_at=export.created_at,
+                        progress=Progress(stage="export" if export.status == "building" else None,
+                                          done=export.progress_done, total=export.progress_total))

@@ -3,6 +3,7 @@
     data/videos/ab/<sha256>.<ext>   each distinct file once, whoever uploaded it
     data/episodes/<id>/             the episode folder of DESIGN.md (episode.json, masks/, poses.json ...)
     data/uploads/<random>.part      an upload being received; renamed into videos/ or deleted
+    data/exports/<id>/              dataset/ (a built export) and dataset.tar
 
 Names under data/ come from hashes and ids only, never from what a client sent.
 """
@@ -49,6 +50,18 @@ class Storage:
 
     def drop_episode(self, episode_id: int) -> None:
         shutil.rmtree(self.episode_dir(episode_id), ignore_errors=True)
+
+    def export_dir(self, export_id: int) -> Path:
+        """Holds `dataset/` (the export) and `dataset.tar` (the same, as one download)."""
+        return self.root / "exports" / str(int(export_id))
+
+    def export_file(self, export_id: int, relative: str) -> Path | None:
+        """A file of a built export by its path inside the dataset, or None (also for paths leaving it)."""
+        root = (self.export_dir(export_id) / "dataset").resolve()
+        target = (root / relative).resolve()
+        if not target.is_relative_to(root) or not target.is_file():
+            return None
+        return target
 
     def clear_partial_uploads(self) -> int:
         """Deletes uploads left by a process that stopped mid-upload; returns how many."""

@@ -14,7 +14,8 @@ from celery.signals import worker_process_init, worker_ready
 from api.config import Settings, get_settings
 
 QUEUES = ("cpu", "gpu")
-ROUTES = {"surgvil.segment": {"queue": "gpu"}, "surgvil.fit": {"queue": "gpu"}, "surgvil.finish": {"queue": "cpu"}}
+ROUTES = {"surgvil.segment": {"queue": "gpu"}, "surgvil.fit": {"queue": "gpu"}, "surgvil.finish": {"queue": "cpu"},
+          "surgvil.export": {"queue": "cpu"}}
 
 
 def make_celery(settings: Settings) -> Celery:

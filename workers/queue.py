@@ -14,3 +14,7 @@ def send_stage(celery: Celery, stage: str, episode_id: int, run_id: str) -> None
 def next_stage(stage: str) -> str | None:
     i = STAGES.index(stage) + 1
     return STAGES[i] if i < len(STAGES) else None
+
+
+def send_export(celery: Celery, export_id: int) -> None:
+    celery.send_task("surgvil.export", args=(export_id,))

@@ -18,9 +18,9 @@ from sqlalchemy import select
 
 from api.config import Settings
 from api.db import session_scope
-from api.models import RUNNING, Episode, Job, utcnow
+from api.models import RUNNING, Episode, Export, Job, utcnow
 from workers.celery_app import QUEUES
-from workers.queue import STAGES, send_stage
+from workers.queue import STAGES, send_export, send_stage
 
 log = logging.getLogger(__name__)
 
@@ -44,13 +44,26 @@ def lost_stages(settings: Settings, queues_empty: bool) -> list[tuple[str, int, 
     return lost
 
 
+def lost_exports(settings: Settings, queues_empty: bool) -> list[int]:
+    """Ids of exports queued with nothing in the queues, or building with no progress for `stale_job_s`."""
+    with session_scope(settings.database) as session:
+        exports = session.scalars(select(Export).where(Export.status.in_(("queued", "building"))))
+        return [e.id for e in exports if (utcnow() - e.updated_at).total_seconds() > settings.stale_job_s
+                and (e.status == "building" or queues_empty)]
+
+
 def recover(celery: Celery, settings: Settings) -> int:
-    """Sends every lost stage again; returns how many."""
-    lost = lost_stages(settings, _queues_empty(celery))
+    """Sends every lost stage and export again; returns how many."""
+    queues_empty = _queues_empty(celery)
+    lost = lost_stages(settings, queues_empty)
     for stage, episode_id, run_id in lost:
         log.warning("episode %s: stage %s of run %s was lost; sending it again", episode_id, stage, run_id)
         send_stage(celery, stage, episode_id, run_id)
-    return len(lost)
+    exports = lost_exports(settings, queues_empty)
+    for export_id in exports:
+        log.warning("export %s was lost; sending it again", export_id)
+        send_export(celery, export_id)
+    return len(lost) + len(exports)
 
 
 def start_recovery_thread(celery: Celery, settings: Settings) -> threading.Thread:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from workers.celery_app import app
+from workers.exports import build_export
 from workers.queue import next_stage, send_stage
 from workers.stages import run_stage
 
@@ -30,3 +31,9 @@ def fit(episode_id: int, run_id: str) -> None:
 def finish(episode_id: int, run_id: str) -> None:
     """The overlay video and the quality summary; the episode is then labeled."""
     _run("finish", episode_id, run_id)
+
+
+@app.task(name="surgvil.export")
+def export(export_id: int) -> None:
+    """The dataset of an export (LeRobot v3.0 or GR00T), its .tar and manifest."""
+    build_export(app.conf.surgvil_settings, export_id)
