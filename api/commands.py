@@ -61,13 +61,30 @@ def _serve(args) -> int:
         threading.Thread(target=_upload_demo, args=(settings,), daemon=True).start()
     print(f"surgvil-label: API on http://{settings.host}:{settings.port} (docs at /docs), data in {settings.data_dir}",
           flush=True)
+    viewer = _start_viewer(settings)
     try:
-        uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="warning")
+        uvicorn.run(create_app(settings, viewer), host=settings.host, port=settings.port, log_level="warning")
     finally:
+        if viewer is not None:
+            viewer.stop()
         if worker is not None:
             worker.terminate()
             worker.wait(timeout=30)
     return 0
+
+
+def _start_viewer(settings: Settings):
+    """The viser 3D review view beside the API (off with SURGVIL_VIEWER_PORT=0)."""
+    if not settings.viewer_port:
+        return None
+    from ui.decisions import decision_recorder
+    from ui.viewer import EpisodeViewer
+
+    viewer = EpisodeViewer(settings.data_dir, settings.viewer_host, settings.viewer_port,
+                           decide=decision_recorder(settings.database))
+    viewer.start()
+    print(f"surgvil-label: 3D view on {viewer.url}", flush=True)
+    return viewer
 
 
 def _spawn_worker(settings: Settings) -> subprocess.Popen:

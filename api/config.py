@@ -19,6 +19,8 @@ class Settings(BaseSettings):
     broker_url: str = Field("", description="Celery broker; default: the filesystem broker in data_dir")
     host: str = "127.0.0.1"
     port: int = 8000
+    viewer_host: str = Field("127.0.0.1", description="where the viser 3D review view listens")
+    viewer_port: int = Field(8080, description="the 3D view's port; 0 turns it off")
     max_upload_mb: int = Field(4096, gt=0)
     device: str = Field("auto", description="torch device of the workers: auto, cpu, cuda, cuda:1 ...")
     stage_time_limit_s: int = Field(4 * 3600, gt=0, description="a stage running longer is stopped and failed")

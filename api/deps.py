@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hmac
 from collections.abc import Iterator
 from typing import Annotated
 
@@ -44,15 +45,32 @@ StorageDep = Annotated[Storage, Depends(get_storage)]
 _bearer = HTTPBearer(auto_error=False, description="an API token from `surgvil-label token create`")
 
 
-def get_token(session: SessionDep,
+SESSION_COOKIE, CSRF_COOKIE, CSRF_HEADER = "svl_session", "svl_csrf", "X-CSRF-Token"
+SAFE_METHODS = ("GET", "HEAD", "OPTIONS")
+
+
+def get_token(request: Request, session: SessionDep,
               credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> Token:
-    if credentials is None:
-        raise HTTPException(401, "send an API token: 'Authorization: Bearer <token>'",
+    """The caller's token: a Bearer header, or the browser's session cookie (then CSRF-checked)."""
+    if credentials is not None:
+        secret = credentials.credentials
+    elif request.cookies.get(SESSION_COOKIE):
+        secret = request.cookies[SESSION_COOKIE]
+        if request.method not in SAFE_METHODS and not _csrf_ok(request):
+            raise HTTPException(403, f"missing or wrong {CSRF_HEADER} header; reload the page")
+    else:
+        raise HTTPException(401, "send an API token: 'Authorization: Bearer <token>', or log in at /login",
                             headers={"WWW-Authenticate": "Bearer"})
-    token = find_token(session, credentials.credentials)
+    token = find_token(session, secret)
     if token is None:
         raise HTTPException(401, "unknown or revoked token", headers={"WWW-Authenticate": "Bearer"})
     return token
+
+
+def _csrf_ok(request: Request) -> bool:
+    """Double submit: a script of this site can read the CSRF cookie and echo it; another site cannot."""
+    cookie, header = request.cookies.get(CSRF_COOKIE, ""), request.headers.get(CSRF_HEADER, "")
+    return bool(cookie) and hmac.compare_digest(cookie, header)
 
 
 def require(action: str):

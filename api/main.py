@@ -10,9 +10,11 @@ from api.config import Settings, get_settings
 from api.db import migrate
 from api.routes import episodes, exports, health, tokens, videos
 from api.storage import Storage
+from ui import pages
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
+def create_app(settings: Settings | None = None, viewer=None) -> FastAPI:
+    """The API and the pages; `viewer` is the 3D review view (ui.viewer.EpisodeViewer) when one runs."""
     settings = settings or get_settings()
 
     @asynccontextmanager
@@ -30,9 +32,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                   description="Weak robot-action labels from surgical video: upload, label, review, export.")
     app.state.settings = settings
     app.state.celery = make_celery(settings)
+    app.state.viewer = viewer
     v1 = APIRouter(prefix="/api/v1")
     for module in (videos, episodes, exports, tokens):
         v1.include_router(module.router)
     app.include_router(v1)
     app.include_router(health.router)
+    app.include_router(pages.router)
+    app.mount("/static", pages.static, name="static")
+    app.add_exception_handler(pages.LoginNeeded, pages.login_redirect)
     return app

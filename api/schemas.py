@@ -17,6 +17,9 @@ class Progress(BaseModel):
 class EpisodePublic(BaseModel):
     id: int
     video_id: int
+    filename: str
+    instrument: str
+    task: str
     start: int
     end: int
     status: str

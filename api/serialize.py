@@ -7,7 +7,9 @@ from api.schemas import EpisodePublic, ExportPublic, Progress, VideoPublic
 
 
 def episode_public(episode: Episode) -> EpisodePublic:
-    return EpisodePublic(id=episode.id, video_id=episode.video_id, start=episode.start, end=episode.end,
+    video = episode.video
+    return EpisodePublic(id=episode.id, video_id=episode.video_id, filename=video.filename,
+                         instrument=video.instrument, task=video.task, start=episode.start, end=episode.end,
                          status=episode.status, error=episode.error, quality=episode.quality,
                          progress=Progress(stage=episode.progress_stage, done=episode.progress_done,
                                            total=episode.progress_total),

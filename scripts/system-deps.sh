@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # Installs the Debian packages the pipeline needs (offscreen OpenGL for MuJoCo, ffmpeg)
 # when they are missing; `--test` adds what the tests use (docker-compose to validate
-# docker-compose.yml). Without root it names what is missing and carries on.
+# docker-compose.yml; chromium and its driver for the browser tests). Without root it names what is missing and carries on.
 set -euo pipefail
 packages=(libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 ffmpeg)
-[ "${1:-}" = "--test" ] && packages+=(docker-compose)
+[ "${1:-}" = "--test" ] && packages+=(docker-compose chromium chromium-driver)
 missing=()
 for p in "${packages[@]}"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+from typing import Literal
+from urllib.parse import urlsplit
+
 
 import cv2
 from fastapi import APIRouter, HTTPException, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse
-from sqlalchemy import func, select
+from sqlalchemy import case, func, select
 
 from api.deps import Reader, Reviewer, SessionDep, StorageDep, Uploader
 from api.lifecycle import Conflict, review
-from api.models import AuditEvent, Episode, Status
+from api.models import REVIEWABLE, AuditEvent, Episode, Status, Video
 from api.queueing import queue_episodes
 from api.schemas import EpisodePublic, EpisodesPublic, EventPublic, ReviewCreate
 from api.serialize import episode_public
@@ -22,14 +25,21 @@ router = APIRouter(prefix="/episodes", tags=["episodes"])
 
 @router.get("", response_model=EpisodesPublic)
 def list_episodes(session: SessionDep, _: Reader, status: Status | None = None, video_id: int | None = None,
+                  instrument: str | None = None, task: str | None = None,
+                  order: Literal["id", "review"] = Query("id", description="review: labelled, undecided first"),
                   page: int = Query(1, ge=1), page_size: int = Query(50, ge=1, le=500)):
-    query = select(Episode)
+    query = select(Episode).join(Video)
     if status is not None:
         query = query.where(Episode.status == status)
     if video_id is not None:
         query = query.where(Episode.video_id == video_id)
+    if instrument:
+        query = query.where(Video.instrument == instrument)
+    if task:
+        query = query.where(Video.task.contains(task))
     total = session.scalar(select(func.count()).select_from(query.subquery()))
-    rows = session.scalars(query.order_by(Episode.id).offset((page - 1) * page_size).limit(page_size))
+    ordering = (case((Episode.status == Status.labeled, 0), else_=1), Episode.id) if order == "review" else (Episode.id,)
+    rows = session.scalars(query.order_by(*ordering).offset((page - 1) * page_size).limit(page_size))
     return EpisodesPublic(items=[episode_public(e) for e in rows], total=total, page=page, page_size=page_size)
 
 
@@ -63,8 +73,27 @@ async def get_frame(episode_id: int, index: int, session: SessionDep, storage: S
     episode = _episode(session, episode_id)
     _check_index(episode, index)
     rgb = await run_in_threadpool(read_frame, storage.video(episode.video.path), episode.start + index)
-    ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 90])
-    return Response(jpeg.tobytes(), media_type="image/jpeg")
+    return _jpeg(rgb, cache=True)  # a stored video never changes
+
+
+@router.get("/{episode_id}/overlay/{index}.jpg", response_class=Response)
+async def get_overlay_frame(episode_id: int, index: int, session: SessionDep, storage: StorageDep, _: Reader):
+    """Frame `index` of overlay.mp4: the fitted model's outline over the frame (orange where flagged)."""
+    episode = _episode(session, episode_id)
+    _check_index(episode, index)
+    overlay = storage.episode_dir(episode.id) / "overlay.mp4"
+    if not overlay.exists():
+        raise HTTPException(404, f"episode {episode_id} has no overlay yet; wait until it is labeled")
+    return _jpeg(await run_in_threadpool(read_frame, overlay, index), cache=False)  # a re-run redraws it
+
+
+@router.get("/{episode_id}/needle")
+def get_needle(episode_id: int, session: SessionDep, storage: StorageDep, _: Reader) -> Response:
+    """needle.json: the first frame's needle centre (px) and tangent, or null with the reason."""
+    path = storage.episode_dir(_episode(session, episode_id).id) / "needle.json"
+    if not path.exists():
+        raise HTTPException(404, f"episode {episode_id} has no needle.json yet")
+    return FileResponse(path, media_type="application/json")
 
 
 @router.post("/{episode_id}/rerun", response_model=EpisodePublic, responses={409: {"description": "still running"}})
@@ -91,6 +120,23 @@ def review_episode(episode_id: int, body: ReviewCreate, session: SessionDep, tok
     return event
 
 
+@router.post("/{episode_id}/view3d", responses={503: {"description": "the 3D view is not running"}})
+def view_in_3d(episode_id: int, request: Request, session: SessionDep, token: Reviewer) -> dict:
+    """Shows the episode in the viser 3D view; returns its address. Its Accept/Reject record as this reviewer."""
+    episode = _episode(session, episode_id)
+    viewer = request.app.state.viewer
+    if viewer is None:
+        raise HTTPException(503, "the 3D view is not running; start the service with SURGVIL_VIEWER_PORT set")
+    if episode.status not in REVIEWABLE:
+        raise HTTPException(409, f"episode {episode_id} is {episode.status}; the 3D view shows labelled episodes")
+    try:
+        viewer.show(episode.id, token.name)
+    except FileNotFoundError as e:
+        raise HTTPException(409, str(e)) from None
+    # The browser reaches the view by the name it reached the API by, not by the bind address.
+    return {"url": f"http://{request.url.hostname}:{urlsplit(viewer.url).port}/", "episode_id": episode.id}
+
+
 @router.get("/{episode_id}/events", response_model=list[EventPublic])
 def list_events(episode_id: int, session: SessionDep, _: Reader):
     """The episode's audit trail, oldest first: state changes and review decisions with who and when."""
@@ -103,6 +149,12 @@ def _episode(session, episode_id: int) -> Episode:
     if episode is None:
         raise HTTPException(404, f"no episode {episode_id}")
     return episode
+
+
+def _jpeg(rgb, cache: bool) -> Response:
+    ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 90])
+    return Response(jpeg.tobytes(), media_type="image/jpeg",
+                    headers={"Cache-Control": "private, max-age=86400" if cache else "no-cache"})
 
 
 def _check_index(episode: Episode, index: int) -> None:

@@ -57,7 +57,7 @@ def _children(pid: int) -> list[int]:
 @pytest.mark.services
 def test_serve_starts_the_api_and_a_worker_prints_an_admin_token_once_and_uploads_the_demo(env):
     port = _free_port()
-    env = {**env, "SURGVIL_PORT": str(port), "SURGVIL_DEMO": "true"}
+    env = {**env, "SURGVIL_PORT": str(port), "SURGVIL_DEMO": "true", "SURGVIL_VIEWER_PORT": "0"}
     base = f"http://127.0.0.1:{port}"
 
     def start():
