@@ -54,6 +54,7 @@ def _serve(args) -> int:
     from api.main import create_app
 
     settings = get_settings()
+    settings.check_exposure()
     prepare(settings)
     _print_first_admin_token(settings)
     worker = None if args.no_worker else _spawn_worker(settings)

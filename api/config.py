@@ -54,6 +54,33 @@ class Settings(BaseSettings):
     def max_upload_bytes(self) -> int:
         return self.max_upload_mb * 1024 * 1024
 
+    def check_exposure(self) -> None:
+        """Raises UnsafeSettings when listening beyond loopback with a default secret, or the 3D view exposed."""
+        _check_exposure(self)
+
+
+LOOPBACK = {"127.0.0.1", "localhost", "::1"}
+DEFAULT_PASSWORDS = {"", "postgres", "password", "surgvil", "secret", "changeme", "change-me", "admin"}
+
+
+class UnsafeSettings(ValueError):
+    """Settings that would expose the service with a default secret or without a login."""
+
+
+def _check_exposure(settings: Settings) -> None:
+    problems = []
+    if settings.host not in LOOPBACK and not settings.database.startswith("sqlite"):
+        from sqlalchemy.engine import make_url
+
+        if (make_url(settings.database).password or "") in DEFAULT_PASSWORDS:
+            problems.append(f"SURGVIL_HOST={settings.host} is reachable from other machines but the database "
+                            "password is empty or a default one; set a strong one in SURGVIL_DATABASE_URL")
+    if settings.viewer_port and settings.viewer_host not in LOOPBACK:
+        problems.append(f"SURGVIL_VIEWER_HOST={settings.viewer_host}: the 3D view has no login of its own; keep "
+                        "it on 127.0.0.1 (reach it through an SSH tunnel) or turn it off with SURGVIL_VIEWER_PORT=0")
+    if problems:
+        raise UnsafeSettings("; ".join(problems))
+
 
 @functools.lru_cache
 def get_settings() -> Settings:

@@ -81,6 +81,7 @@ def require(action: str):
             raise HTTPException(403, f"a {token.role} token may not {action}; ask an admin for a token that may")
         return token
 
+    check.action = action  # what a route needs, for the test that walks every route
     return check
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 from python_multipart.multipart import MultipartParser, parse_options_header
 
 MAX_FIELD_BYTES = 1 << 20  # a form field (camera JSON, episode ranges, task) is small
+MAX_HEADER_BYTES = 64 << 10  # a part header carries the client's file name, which may be long; it is cut for display
 
 
 class UploadError(ValueError):
@@ -42,7 +43,7 @@ async def receive_upload(content_type: str, chunks: AsyncIterator[bytes], destin
     if kind != b"multipart/form-data" or b"boundary" not in options:
         raise UploadError(415, "send the upload as multipart/form-data")
     sink = _Sink(destination, max_bytes, file_field)
-    parser = MultipartParser(options[b"boundary"], sink.callbacks())
+    parser = MultipartParser(options[b"boundary"], sink.callbacks(), max_header_size=MAX_HEADER_BYTES)
     try:
         async for chunk in chunks:
             parser.write(chunk)

@@ -8,6 +8,7 @@ import sys
 from importlib.metadata import entry_points
 from pathlib import Path
 
+from surgvil_label.export.commands import add_commands as add_export_commands
 from surgvil_label.instruments import available_instruments
 from surgvil_label.segment.commands import add_commands
 from surgvil_label.terminal import check_device, progress_bar
@@ -78,6 +79,7 @@ def _parser() -> argparse.ArgumentParser:
     label.set_defaults(run=_label)
 
     add_commands(commands)
+    add_export_commands(commands)
     for plugin in entry_points(group="surgvil_label.commands"):  # the service's commands, where installed
         plugin.load()(commands)
 
@@ -145,7 +147,7 @@ def _label(args) -> int:
 
 
 def _stage_progress():
-    """One display across the pipeline's stages: `label [2/4 fit] [###...] 12/60`."""
+    """One display across the pipeline's stages: `label [3/5 fit] [###...] 12/60`."""
     from surgvil_label.pipeline import STAGES
 
     bars = {}

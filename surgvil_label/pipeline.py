@@ -6,7 +6,7 @@ the folder and adds its own files (DESIGN.md, "Stage contracts"), written atomic
 so any stage can be run again alone and a failed stage leaves the earlier files intact:
 
     segment -> masks/      needle -> needle.json      fit -> poses.json (depth-calibrated)
-    overlay -> overlay.mp4
+    actions -> actions.parquet      overlay -> overlay.mp4
 
 Mask files count from the episode's first frame: masks/000000.png is frame `start`.
 """
@@ -23,7 +23,7 @@ from surgvil_label.files import staged_dir, write_json
 from surgvil_label.instruments import available_instruments
 from surgvil_label.video import Camera, probe_video
 
-STAGES = ("segment", "needle", "fit", "overlay")
+STAGES = ("segment", "needle", "fit", "actions", "overlay")
 StageProgress = Callable[[str, int, int], None]  # (stage, done, total)
 
 
@@ -138,6 +138,16 @@ def run_fit(folder: str | Path, progress: StageProgress | None = None, device: s
     return document
 
 
+def run_actions(folder: str | Path, progress: StageProgress | None = None) -> Path:
+    """actions.parquet: per-frame state, relative action, timestamp and confidence, resampled by 1.2."""
+    from surgvil_label.actions import write_actions
+
+    path = write_actions(folder)
+    if progress:
+        progress("actions", 1, 1)
+    return path
+
+
 def run_overlay(folder: str | Path, progress: StageProgress | None = None, device: str = "cpu") -> None:
     """overlay.mp4: the fitted model's outline over the episode's frames."""
     from surgvil_label.render.overlay import write_overlay
@@ -187,6 +197,7 @@ def label(folder: str | Path, video: str | Path, instrument: str, task: str, cam
         import_masks(folder, masks)
     run_needle(folder, progress)
     poses = run_fit(folder, progress, device, calibrate_depth)
+    run_actions(folder, progress)
     run_overlay(folder, progress, device)
     return poses
 
@@ -195,5 +206,5 @@ def _stage(progress: StageProgress | None, name: str):
     return None if progress is None else (lambda done, total: progress(name, done, total))
 
 
-__all__ = ["STAGES", "Episode", "create_episode", "import_masks", "label", "load_episode", "plan_episode", "quality_summary", "run_fit",
+__all__ = ["STAGES", "Episode", "create_episode", "import_masks", "label", "load_episode", "plan_episode", "quality_summary", "run_actions", "run_fit",
            "run_needle", "run_overlay", "run_segment", "write_episode"]

@@ -12,7 +12,7 @@ from surgvil_label.cli import main
 from surgvil_label.pose.accuracy import pose_errors
 from surgvil_label.video import Camera, probe_video
 
-EPISODE_FILES = {"episode.json", "camera.json", "masks", "needle.json", "poses.json", "overlay.mp4"}
+EPISODE_FILES = {"episode.json", "camera.json", "masks", "needle.json", "poses.json", "overlay.mp4", "actions.parquet"}
 
 
 @pytest.fixture(scope="module")

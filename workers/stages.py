@@ -138,6 +138,7 @@ def _fit(folder, progress, device) -> None:
 
 
 def _finish_stage(folder, progress, device) -> dict:
+    pipeline.run_actions(folder, progress)
     pipeline.run_overlay(folder, progress, device)
     return pipeline.quality_summary(folder)
 

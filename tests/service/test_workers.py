@@ -73,7 +73,7 @@ def test_an_upload_goes_through_every_state_to_labeled(backend, client_for, work
     mask = client.get(f"/api/v1/episodes/{episode_id}/masks/0.png", headers=headers)
     assert mask.status_code == 200 and mask.content[:4] == b"\x89PNG"
     folder = backend.data_dir / "episodes" / str(episode_id)
-    assert {"masks", "needle.json", "poses.json", "overlay.mp4"} <= {p.name for p in folder.iterdir()}
+    assert {"masks", "needle.json", "poses.json", "actions.parquet", "overlay.mp4"} <= {p.name for p in folder.iterdir()}
     with session_scope(backend.database) as session:
         jobs = session.scalars(select(Job).where(Job.episode_id == episode_id).order_by(Job.id)).all()
         assert [(j.stage, j.status, j.attempts) for j in jobs] == [("segment", "done", 1), ("fit", "done", 1),
