@@ -6,7 +6,7 @@ import hmac
 from collections.abc import Iterator
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request
+from fastapi import Depends, HTTPException, Path, Query, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session
@@ -16,6 +16,14 @@ from api.config import Settings
 from api.db import session_factory
 from api.models import Token
 from api.storage import Storage
+
+
+MAX_ID = 2**31 - 1  # ids and frame numbers fit PostgreSQL's and SQLite's integers
+
+Id = Annotated[int, Path(ge=1, le=MAX_ID)]
+FrameIndex = Annotated[int, Path(ge=0, le=MAX_ID, description="counted from the episode's first frame")]
+Page = Annotated[int, Query(ge=1, le=1_000_000)]
+PageSize = Annotated[int, Query(ge=1, le=500)]
 
 
 def get_settings(request: Request) -> Settings:

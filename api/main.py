@@ -9,6 +9,7 @@ from fastapi import APIRouter, FastAPI
 from api.config import Settings, get_settings
 from api.db import migrate
 from api.routes import episodes, exports, health, tokens, videos
+from api.schemas import ERRORS
 from api.storage import Storage
 from ui import pages
 
@@ -33,7 +34,7 @@ def create_app(settings: Settings | None = None, viewer=None) -> FastAPI:
     app.state.settings = settings
     app.state.celery = make_celery(settings)
     app.state.viewer = viewer
-    v1 = APIRouter(prefix="/api/v1")
+    v1 = APIRouter(prefix="/api/v1", responses=ERRORS)
     for module in (videos, episodes, exports, tokens):
         v1.include_router(module.router)
     app.include_router(v1)

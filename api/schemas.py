@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -65,8 +65,11 @@ class VideosPublic(BaseModel):
     page_size: int
 
 
+DbInt = Annotated[int, Field(ge=0, le=2**31 - 1)]
+
+
 class EpisodesCreate(BaseModel):
-    episodes: list[tuple[int, int]] = Field(min_length=1, description="[start, end) frame ranges")
+    episodes: list[tuple[DbInt, DbInt]] = Field(min_length=1, max_length=10000, description="[start, end) frame ranges")
 
 
 class ReviewCreate(BaseModel):
@@ -92,7 +95,7 @@ class ExportFilter(BaseModel):
 
 class ExportCreate(BaseModel):
     format: Literal["lerobot", "gr00t"]
-    episode_ids: list[int] | None = Field(None, min_length=1, max_length=100000)
+    episode_ids: list[DbInt] | None = Field(None, min_length=1, max_length=100000)
     filter: ExportFilter = Field(default_factory=ExportFilter)
     name: str | None = Field(None, max_length=128)
 
@@ -137,3 +140,21 @@ class Health(BaseModel):
     database: str
     broker: str
     storage: str
+
+
+class ErrorPublic(BaseModel):
+    """Every error: the reason (text), or for malformed fields FastAPI's list of field errors."""
+
+    detail: str | list[dict]
+
+
+ERRORS = {status: {"model": ErrorPublic, "description": description} for status, description in {
+    401: "no token, or an unknown or revoked one",
+    403: "the token's role may not do this",
+    404: "no such video, episode, export or file",
+    409: "the state does not allow it now (e.g. still running, not labeled yet)",
+    413: "the upload is over the limit",
+    415: "the body is not multipart/form-data",
+    422: "the input is invalid; the reason says what to change",
+    503: "the database or another dependency is unreachable",
+}.items()}

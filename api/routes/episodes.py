@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 from urllib.parse import urlsplit
 
 
@@ -12,7 +12,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse
 from sqlalchemy import case, func, select
 
-from api.deps import Reader, Reviewer, SessionDep, StorageDep, Uploader
+from api.deps import MAX_ID, FrameIndex, Id, Page, PageSize, Reader, Reviewer, SessionDep, StorageDep, Uploader
 from api.lifecycle import Conflict, review
 from api.models import REVIEWABLE, AuditEvent, Episode, Status, Video
 from api.queueing import queue_episodes
@@ -24,10 +24,11 @@ router = APIRouter(prefix="/episodes", tags=["episodes"])
 
 
 @router.get("", response_model=EpisodesPublic)
-def list_episodes(session: SessionDep, _: Reader, status: Status | None = None, video_id: int | None = None,
+def list_episodes(session: SessionDep, _: Reader, status: Status | None = None,
+                  video_id: Annotated[int | None, Query(ge=1, le=MAX_ID)] = None,
                   instrument: str | None = None, task: str | None = None,
                   order: Literal["id", "review"] = Query("id", description="review: labelled, undecided first"),
-                  page: int = Query(1, ge=1), page_size: int = Query(50, ge=1, le=500)):
+                  page: Page = 1, page_size: PageSize = 50):
     query = select(Episode).join(Video)
     if status is not None:
         query = query.where(Episode.status == status)
@@ -44,12 +45,12 @@ def list_episodes(session: SessionDep, _: Reader, status: Status | None = None, 
 
 
 @router.get("/{episode_id}", response_model=EpisodePublic)
-def get_episode(episode_id: int, session: SessionDep, _: Reader):
+def get_episode(episode_id: Id, session: SessionDep, _: Reader):
     return episode_public(_episode(session, episode_id))
 
 
 @router.get("/{episode_id}/poses")
-def get_poses(episode_id: int, session: SessionDep, storage: StorageDep, _: Reader) -> Response:
+def get_poses(episode_id: Id, session: SessionDep, storage: StorageDep, _: Reader) -> Response:
     """The episode's poses.json (DESIGN.md, "Stage contracts")."""
     path = storage.episode_dir(_episode(session, episode_id).id) / "poses.json"
     if not path.exists():
@@ -58,7 +59,7 @@ def get_poses(episode_id: int, session: SessionDep, storage: StorageDep, _: Read
 
 
 @router.get("/{episode_id}/masks/{index}.png", response_class=FileResponse)
-def get_mask(episode_id: int, index: int, session: SessionDep, storage: StorageDep, _: Reader):
+def get_mask(episode_id: Id, index: FrameIndex, session: SessionDep, storage: StorageDep, _: Reader):
     episode = _episode(session, episode_id)
     _check_index(episode, index)
     path = storage.episode_dir(episode.id) / "masks" / f"{index:06d}.png"
@@ -68,7 +69,7 @@ def get_mask(episode_id: int, index: int, session: SessionDep, storage: StorageD
 
 
 @router.get("/{episode_id}/frames/{index}.jpg", response_class=Response)
-async def get_frame(episode_id: int, index: int, session: SessionDep, storage: StorageDep, _: Reader):
+async def get_frame(episode_id: Id, index: FrameIndex, session: SessionDep, storage: StorageDep, _: Reader):
     """Frame `index` of the episode (0 is its first frame) as JPEG."""
     episode = _episode(session, episode_id)
     _check_index(episode, index)
@@ -77,7 +78,7 @@ async def get_frame(episode_id: int, index: int, session: SessionDep, storage: S
 
 
 @router.get("/{episode_id}/overlay/{index}.jpg", response_class=Response)
-async def get_overlay_frame(episode_id: int, index: int, session: SessionDep, storage: StorageDep, _: Reader):
+async def get_overlay_frame(episode_id: Id, index: FrameIndex, session: SessionDep, storage: StorageDep, _: Reader):
     """Frame `index` of overlay.mp4: the fitted model's outline over the frame (orange where flagged)."""
     episode = _episode(session, episode_id)
     _check_index(episode, index)
@@ -88,7 +89,7 @@ async def get_overlay_frame(episode_id: int, index: int, session: SessionDep, st
 
 
 @router.get("/{episode_id}/needle")
-def get_needle(episode_id: int, session: SessionDep, storage: StorageDep, _: Reader) -> Response:
+def get_needle(episode_id: Id, session: SessionDep, storage: StorageDep, _: Reader) -> Response:
     """needle.json: the first frame's needle centre (px) and tangent, or null with the reason."""
     path = storage.episode_dir(_episode(session, episode_id).id) / "needle.json"
     if not path.exists():
@@ -97,7 +98,7 @@ def get_needle(episode_id: int, session: SessionDep, storage: StorageDep, _: Rea
 
 
 @router.post("/{episode_id}/rerun", response_model=EpisodePublic, responses={409: {"description": "still running"}})
-def rerun_episode(episode_id: int, request: Request, session: SessionDep, token: Uploader):
+def rerun_episode(episode_id: Id, request: Request, session: SessionDep, token: Uploader):
     episode = _episode(session, episode_id)
     try:
         queue_episodes(request.app.state.celery, session, [episode], token.name)
@@ -108,7 +109,7 @@ def rerun_episode(episode_id: int, request: Request, session: SessionDep, token:
 
 @router.post("/{episode_id}/review", response_model=EventPublic, status_code=201,
              responses={409: {"description": "not labeled yet"}})
-def review_episode(episode_id: int, body: ReviewCreate, session: SessionDep, token: Reviewer):
+def review_episode(episode_id: Id, body: ReviewCreate, session: SessionDep, token: Reviewer):
     episode = _episode(session, episode_id)
     try:
         event = review(session, episode, body.decision, body.reason, token.name)
@@ -121,7 +122,7 @@ def review_episode(episode_id: int, body: ReviewCreate, session: SessionDep, tok
 
 
 @router.post("/{episode_id}/view3d", responses={503: {"description": "the 3D view is not running"}})
-def view_in_3d(episode_id: int, request: Request, session: SessionDep, token: Reviewer) -> dict:
+def view_in_3d(episode_id: Id, request: Request, session: SessionDep, token: Reviewer) -> dict:
     """Shows the episode in the viser 3D view; returns its address. Its Accept/Reject record as this reviewer."""
     episode = _episode(session, episode_id)
     viewer = request.app.state.viewer
@@ -138,7 +139,7 @@ def view_in_3d(episode_id: int, request: Request, session: SessionDep, token: Re
 
 
 @router.get("/{episode_id}/events", response_model=list[EventPublic])
-def list_events(episode_id: int, session: SessionDep, _: Reader):
+def list_events(episode_id: Id, session: SessionDep, _: Reader):
     """The episode's audit trail, oldest first: state changes and review decisions with who and when."""
     _episode(session, episode_id)
     return session.scalars(select(AuditEvent).where(AuditEvent.episode_id == episode_id).order_by(AuditEvent.id))

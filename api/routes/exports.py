@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import FileResponse
 from sqlalchemy import func, select
 
-from api.deps import Exporter, Reader, SessionDep, StorageDep
+from api.deps import Exporter, Id, Page, PageSize, Reader, SessionDep, StorageDep
 from api.exports import select_episodes
 from api.lifecycle import Conflict
 from api.models import AuditEvent, Export
@@ -44,19 +44,19 @@ def create_export(body: ExportCreate, request: Request, session: SessionDep, tok
 
 
 @router.get("", response_model=ExportsPublic)
-def list_exports(session: SessionDep, _: Reader, page: int = Query(1, ge=1), page_size: int = Query(50, ge=1, le=500)):
+def list_exports(session: SessionDep, _: Reader, page: Page = 1, page_size: PageSize = 50):
     total = session.scalar(select(func.count()).select_from(Export))
     rows = session.scalars(select(Export).order_by(Export.id.desc()).offset((page - 1) * page_size).limit(page_size))
     return ExportsPublic(items=[export_public(e) for e in rows], total=total, page=page, page_size=page_size)
 
 
 @router.get("/{export_id}", response_model=ExportPublic)
-def get_export(export_id: int, session: SessionDep, _: Reader):
+def get_export(export_id: Id, session: SessionDep, _: Reader):
     return export_public(_export(session, export_id))
 
 
 @router.get("/{export_id}/archive", response_class=FileResponse)
-def get_archive(export_id: int, session: SessionDep, storage: StorageDep, _: Reader):
+def get_archive(export_id: Id, session: SessionDep, storage: StorageDep, _: Reader):
     """The dataset as one .tar; HTTP Range resumes an interrupted download."""
     export = _built(session, export_id)
     return FileResponse(storage.export_dir(export.id) / "dataset.tar", media_type="application/x-tar",
@@ -64,7 +64,7 @@ def get_archive(export_id: int, session: SessionDep, storage: StorageDep, _: Rea
 
 
 @router.get("/{export_id}/files/{path:path}", response_class=FileResponse)
-def get_file(export_id: int, path: str, session: SessionDep, storage: StorageDep, _: Reader):
+def get_file(export_id: Id, path: str, session: SessionDep, storage: StorageDep, _: Reader):
     """One file of the dataset by its path inside it, e.g. `meta/info.json`."""
     export = _built(session, export_id)
     target = storage.export_file(export.id, path)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, HTTPException
 
 from api.auth import create_token, find_token, revoke_token
-from api.deps import Admin, SessionDep
+from api.deps import Admin, Id, SessionDep
 from api.models import Token
 from api.schemas import TokenCreate, TokenCreated
 
@@ -21,7 +21,7 @@ def new_token(body: TokenCreate, session: SessionDep, admin: Admin):
 
 
 @router.delete("/{token_id}", status_code=204)
-def delete_token(token_id: int, session: SessionDep, admin: Admin) -> None:
+def delete_token(token_id: Id, session: SessionDep, admin: Admin) -> None:
     if session.get(Token, token_id) is None:
         raise HTTPException(404, f"no token {token_id}")
     revoke_token(session, token_id, actor=admin.name)

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import APIRouter, HTTPException, Request
 from fastapi.concurrency import run_in_threadpool
 from sqlalchemy import func, select
 
-from api.deps import SessionDep, SettingsDep, StorageDep, Reader, Uploader
+from api.deps import Id, Page, PageSize, Reader, SessionDep, SettingsDep, StorageDep, Uploader
 from api.models import Video
 from api.queueing import queue_episodes
 from api.schemas import EpisodesCreate, EpisodePublic, VideoPublic, VideosPublic
@@ -22,7 +22,8 @@ UPLOAD_FORM = {  # the body `receive_upload` parses, described for /docs and cli
         "properties": {
             "file": {"type": "string", "format": "binary", "description": "the video (any container PyAV decodes)"},
             "instrument": {"type": "string", "enum": ["lnd", "mcs"]},
-            "task": {"type": "string", "description": "what the surgeon does, e.g. 'pick up the needle'"},
+            "task": {"type": "string", "minLength": 1, "pattern": r"\S",
+                     "description": "what the surgeon does, e.g. 'pick up the needle'"},
             "camera": {"type": "string", "description": "camera.json (JSON text); left out: a 60 degree field of view"},
             "episodes": {"type": "string", "description": "JSON list of [start, end) frame ranges; default: all"},
         }}}}},
@@ -56,24 +57,24 @@ async def upload_video(request: Request, session: SessionDep, storage: StorageDe
 
 
 @router.get("", response_model=VideosPublic)
-def list_videos(session: SessionDep, _: Reader, page: int = Query(1, ge=1), page_size: int = Query(50, ge=1, le=500)):
+def list_videos(session: SessionDep, _: Reader, page: Page = 1, page_size: PageSize = 50):
     total = session.scalar(select(func.count()).select_from(Video))
     videos = session.scalars(select(Video).order_by(Video.id.desc()).offset((page - 1) * page_size).limit(page_size))
     return VideosPublic(items=[video_public(v) for v in videos], total=total, page=page, page_size=page_size)
 
 
 @router.get("/{video_id}", response_model=VideoPublic)
-def get_video(video_id: int, session: SessionDep, _: Reader):
+def get_video(video_id: Id, session: SessionDep, _: Reader):
     return video_public(_video(session, video_id))
 
 
 @router.delete("/{video_id}", status_code=204)
-def remove_video(video_id: int, session: SessionDep, storage: StorageDep, token: Uploader) -> None:
+def remove_video(video_id: Id, session: SessionDep, storage: StorageDep, token: Uploader) -> None:
     delete_video(session, storage, _video(session, video_id), token.name)
 
 
 @router.post("/{video_id}/episodes", status_code=201, response_model=list[EpisodePublic])
-def create_episodes(video_id: int, body: EpisodesCreate, request: Request, session: SessionDep, storage: StorageDep,
+def create_episodes(video_id: Id, body: EpisodesCreate, request: Request, session: SessionDep, storage: StorageDep,
                     token: Uploader):
     video = _video(session, video_id)
     try:
