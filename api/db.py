@@ -23,13 +23,19 @@ def engine_for(url: str) -> Engine:
     return _engines[url]
 
 
+# A request holds its session's connection from the token check to the response, across
+# FastAPI's threadpool (40 threads): a pool smaller than that starves under load, every
+# thread waiting for a connection that a request needing a thread holds.
+POOL = {"pool_size": 10, "max_overflow": 50, "pool_timeout": 30}
+
+
 def _create(url: str) -> Engine:
     if url.startswith("sqlite"):
         Path(url.split("///", 1)[1]).parent.mkdir(parents=True, exist_ok=True)
-        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
+        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30}, **POOL)
         event.listen(engine, "connect", _sqlite_pragmas)
         return engine
-    return create_engine(url, pool_pre_ping=True)
+    return create_engine(url, pool_pre_ping=True, **POOL)
 
 
 def forget_inherited_connections() -> None:

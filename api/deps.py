@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import hmac
-from collections.abc import Iterator
+from collections.abc import AsyncIterator
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Path, Query, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session
 
 from api.auth import allows, find_token
@@ -33,12 +32,17 @@ def get_settings(request: Request) -> Settings:
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 
 
-def get_db(settings: SettingsDep) -> Iterator[Session]:
-    with session_factory(settings.database)() as session:
-        try:
-            yield session
-        except OperationalError as e:
-            raise HTTPException(503, f"the database is unreachable ({e.orig}); try again shortly") from None
+async def get_db(settings: SettingsDep) -> AsyncIterator[Session]:
+    """A session per request; database errors become 503 in api.main's exception handler.
+
+    Async so that closing it (returning its connection) needs no threadpool thread: under
+    load, requests waiting for a thread while holding connections starve the pool.
+    """
+    session = session_factory(settings.database)()
+    try:
+        yield session
+    finally:
+        session.close()
 
 
 SessionDep = Annotated[Session, Depends(get_db)]
@@ -70,6 +74,7 @@ def get_token(request: Request, session: SessionDep,
         raise HTTPException(401, "send an API token: 'Authorization: Bearer <token>', or log in at /login",
                             headers={"WWW-Authenticate": "Bearer"})
     token = find_token(session, secret)
+    session.commit()  # ends the read: the connection goes back to the pool until the route needs one
     if token is None:
         raise HTTPException(401, "unknown or revoked token", headers={"WWW-Authenticate": "Bearer"})
     return token

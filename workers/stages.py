@@ -8,10 +8,13 @@ killed mid-stage leaves the previous artifacts intact for the stage to be redone
 
 from __future__ import annotations
 
+import errno
+import os
 import socket
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 from sqlalchemy import select
 
@@ -23,7 +26,11 @@ from api.storage import Storage
 from surgvil_label import pipeline
 
 STATUS = {"segment": Status.segmenting, "fit": Status.fitting, "finish": Status.fitting}
-WORKER = f"worker@{socket.gethostname()}"
+
+
+def _worker_name() -> str:
+    """Which process runs a stage: the pool's children share the parent's host, not its pid."""
+    return f"worker@{socket.gethostname()}:{os.getpid()}"
 
 
 def run_stage(settings: Settings, stage: str, episode_id: int, run_id: str) -> bool:
@@ -37,7 +44,7 @@ def run_stage(settings: Settings, stage: str, episode_id: int, run_id: str) -> b
         with reporter:
             result = STAGE_WORK[stage](folder, reporter, _device(settings))
     except Exception as e:  # any failure ends the episode's run with a message a user can act on
-        _finish(settings, stage, episode_id, run_id, error=_message(stage, e, settings.stage_time_limit_s))
+        _finish(settings, stage, episode_id, run_id, error=_message(stage, e, settings.stage_time_limit_s, folder))
         return False
     _finish(settings, stage, episode_id, run_id, quality=result if stage == "finish" else None)
     return True
@@ -57,9 +64,9 @@ def _claim(settings: Settings, stage: str, episode_id: int, run_id: str) -> str:
         if job is None:
             job = Job(episode_id=episode_id, run_id=run_id, stage=stage)
             session.add(job)
-        job.status, job.worker, job.attempts, job.error = "running", WORKER, (job.attempts or 0) + 1, None
+        job.status, job.worker, job.attempts, job.error = "running", _worker_name(), (job.attempts or 0) + 1, None
         job.started_at = job.heartbeat_at = utcnow()
-        set_status(session, episode, STATUS[stage], WORKER, stage=stage, attempt=job.attempts)
+        set_status(session, episode, STATUS[stage], _worker_name(), stage=stage, attempt=job.attempts)
         episode.progress_stage, episode.progress_done, episode.progress_total = stage, 0, 0
         return "claimed"
 
@@ -79,11 +86,11 @@ def _finish(settings: Settings, stage: str, episode_id: int, run_id: str, error:
         job.status, job.finished_at, job.error = ("failed" if error else "done"), utcnow(), error
         if error:
             episode.error = error
-            set_status(session, episode, Status.failed, WORKER, stage=stage, error=error)
+            set_status(session, episode, Status.failed, _worker_name(), stage=stage, error=error)
         elif stage == "finish":
             episode.quality = quality
             episode.progress_stage = None
-            set_status(session, episode, Status.labeled, WORKER)
+            set_status(session, episode, Status.labeled, _worker_name())
 
 
 class _Reporter:
@@ -154,10 +161,15 @@ def _device(settings: Settings) -> str:
     return "cuda" if torch.cuda.is_available() else "cpu"
 
 
-def _message(stage: str, error: Exception, limit_s: int) -> str:
+def _message(stage: str, error: Exception, limit_s: int, folder: Path | None = None) -> str:
+    """What the episode's error says; `folder` is its episode folder, where its stages write."""
     if type(error).__name__ == "SoftTimeLimitExceeded":
         return (f"{stage}: stopped at the time limit of {limit_s} s; "
                 "label a shorter range or raise SURGVIL_STAGE_TIME_LIMIT_S")
+    if isinstance(error, OSError) and error.errno in (errno.ENOSPC, errno.EDQUOT):
+        # "[Errno 28] No space left on device" says neither where nor what to do; pyarrow's names no file
+        where = Path(error.filename).parent if error.filename else folder or "the data folder"
+        return f"{stage}: the disk is full at {where}; free space and re-run the episode"
     if isinstance(error, (ValueError, FileExistsError, FileNotFoundError)):
         return f"{stage}: {error}"
     return f"{stage}: {type(error).__name__}: {error}; re-run the episode, and report it if it fails again"

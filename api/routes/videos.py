@@ -8,7 +8,7 @@ from sqlalchemy import func, select
 
 from api.deps import Id, Page, PageSize, Reader, SessionDep, SettingsDep, StorageDep, Uploader
 from api.models import Video
-from api.queueing import queue_episodes
+from api.queueing import mark_queued, queue_episodes, send_runs
 from api.schemas import EpisodesCreate, EpisodePublic, VideoPublic, VideosPublic
 from api.serialize import episode_public, video_public
 from api.uploads import UploadError, receive_upload
@@ -43,17 +43,29 @@ async def upload_video(request: Request, session: SessionDep, storage: StorageDe
         received = await receive_upload(request.headers.get("content-type", ""), request.stream(), part,
                                         settings.max_upload_bytes)
         form = parse_form(received.fields)
-        video = await run_in_threadpool(register_video, session, storage, received, form, token.name)
-        session.commit()
+        # All database work in one worker thread and one transaction: on the event loop it
+        # would block every request, and with SQLite wait on a lock its own thread holds.
+        video, runs = await run_in_threadpool(_store, session, storage, received, form, token.name)
     except UploadError as e:
         raise HTTPException(e.status, str(e)) from None
     except ValueError as e:
-        session.rollback()
         raise HTTPException(422, str(e)) from None
     finally:
         part.unlink(missing_ok=True)
-    queue_episodes(request.app.state.celery, session, video.episodes, token.name)
-    return video_public(video)
+    await run_in_threadpool(send_runs, request.app.state.celery, runs)
+    return video
+
+
+def _store(session, storage, received, form, actor: str):
+    """The video, its episodes and their queued runs, committed together; the public video and the runs."""
+    try:
+        video = register_video(session, storage, received, form, actor)
+        runs = mark_queued(session, video.episodes, actor)
+        session.commit()
+    except Exception:
+        session.rollback()
+        raise
+    return video_public(video), runs
 
 
 @router.get("", response_model=VideosPublic)
