@@ -39,6 +39,13 @@ def _parser() -> argparse.ArgumentParser:
     synth.add_argument("--size", type=_size, default=(960, 540), metavar="WxH")
     synth.add_argument("--fps", type=float, default=30.0)
     synth.add_argument("--needle", action="store_true", help="add a suture needle with its thread")
+    synth.add_argument("--tools", type=int, default=1, choices=(1, 2, 3),
+                       help="instruments in view; --instrument is the first, the others lnd or mcs at random, "
+                            "crossing and occluding each other (instances/ and gt.json 'tools')")
+    synth.add_argument("--camera-motion", default="none", choices=("none", "pan", "shake"),
+                       help="turn the endoscope: pan sweeps or shake bursts (gt.json 'camera_motion')")
+    synth.add_argument("--cut-at", type=int, default=None, metavar="F",
+                       help="cut to a new shot at frame F: new background and tool placement")
     synth.add_argument("--overwrite", action="store_true", help="replace OUT_DIR if it holds files")
     synth.set_defaults(run=_synth)
 
@@ -103,6 +110,7 @@ def _synth(args) -> int:
     config = SynthConfig(
         instrument=args.instrument, frames=args.frames, seed=args.seed,
         width=args.size[0], height=args.size[1], fps=args.fps, needle=args.needle,
+        tools=args.tools, camera_motion=args.camera_motion, cut_at=args.cut_at,
     )
     result = synthesize_episode(args.out_dir, config, progress=progress_bar("synth"), overwrite=args.overwrite)
     print(f"{result.path}: {result.frames} frames in {result.seconds:.1f} s ({result.frames / result.seconds:.1f} fps)")

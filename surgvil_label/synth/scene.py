@@ -61,11 +61,42 @@ class SceneRenderer:
         self._data = mujoco.MjData(self._model)
         self._renderer = mujoco.Renderer(self._model, camera.height, camera.width)
         self._labels = self._geom_labels()
+        self._camera = mujoco.mj_name2id(self._model, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA)
         self._mujoco = mujoco
 
-    def render(self, T_camera_shaft: np.ndarray, joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """RGB uint8 (H, W, 3) on black, labels uint8 (H, W); T (4, 4), joints (3,) radians."""
-        set_configuration(self._model, self._data, T_camera_shaft, joints)
+    def render(self, T_world_shaft: np.ndarray, joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """RGB uint8 (H, W, 3) on black, labels uint8 (H, W); T (4, 4), joints (3,) radians.
+
+        The world frame is the camera frame until `rotate_camera` turns the camera.
+        """
+        rgb, geom_ids = self._render(T_world_shaft, joints)
+        return rgb, self._labels[geom_ids + 1]  # id -1 is the background
+
+    def render_with_depth(self, T_world_shaft: np.ndarray, joints: np.ndarray):
+        """RGB, labels and depth float32 (H, W), metres along the view axis, inf off the scene.
+
+        One more pass than `render`; episodes with several instruments composite their
+        separately rendered instruments by it.
+        """
+        rgb, geom_ids = self._render(T_world_shaft, joints)
+        self._renderer.enable_depth_rendering()
+        try:
+            depth = self._renderer.render().astype(np.float32)
+        finally:
+            self._renderer.disable_depth_rendering()
+        depth[geom_ids < 0] = np.inf
+        return rgb, self._labels[geom_ids + 1], depth
+
+    def rotate_camera(self, R_camera_world: np.ndarray) -> None:
+        """Turns the endoscope about its optical centre: (3, 3), world -> OpenCV camera."""
+        # MuJoCo's camera looks along its -z with y up: OpenCV's axes turned 180 deg about x.
+        R_world_mjcam = np.asarray(R_camera_world, float).T @ np.diag([1.0, -1.0, -1.0])
+        quat = np.zeros(4)
+        self._mujoco.mju_mat2Quat(quat, np.ascontiguousarray(R_world_mjcam).ravel())
+        self._model.cam_quat[self._camera] = quat
+
+    def _render(self, T_world_shaft, joints) -> tuple[np.ndarray, np.ndarray]:
+        set_configuration(self._model, self._data, T_world_shaft, joints)
         self._mujoco.mj_forward(self._model, self._data)
         self._renderer.update_scene(self._data, camera=CAMERA)
         rgb = self._renderer.render().copy()
@@ -74,7 +105,7 @@ class SceneRenderer:
             geom_ids = self._renderer.render()[..., 0]
         finally:
             self._renderer.disable_segmentation_rendering()
-        return rgb, self._labels[geom_ids + 1]  # id -1 is the background
+        return rgb, geom_ids
 
     def close(self) -> None:
         self._renderer.close()

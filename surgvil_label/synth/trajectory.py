@@ -63,18 +63,29 @@ def sample_trajectory(
     fps: float,
     rng: np.random.Generator,
     config: TrajectoryConfig = TrajectoryConfig(),
+    *,
+    via: tuple[float, np.ndarray] | None = None,
+    port_angle: float | None = None,
 ) -> Trajectory:
-    """A trajectory whose tool tip stays in view in every frame; deterministic for `rng`."""
+    """A trajectory whose tool tip stays in view in every frame; deterministic for `rng`.
+
+    `via` = (time s, wrist point (3,) camera frame, metres) forces the wrist through that
+    point at that time (how extra instruments are made to cross another one);
+    `port_angle` (radians, about the optical axis) places the port on a chosen side.
+    Without them the draws are those of earlier versions, so old seeds give old episodes.
+    """
     for _ in range(MAX_ATTEMPTS):
-        trajectory = _sample_once(instrument, camera, n_frames, fps, rng, config)
+        trajectory = _sample_once(instrument, camera, n_frames, fps, rng, config, via, port_angle)
         if _tip_in_view(instrument, camera, trajectory, config.image_margin / 2):
             return trajectory
     raise RuntimeError(f"no trajectory kept the tip in view after {MAX_ATTEMPTS} tries; lower image_margin")
 
 
-def _sample_once(instrument, camera, n_frames, fps, rng, config) -> Trajectory:
+def _sample_once(instrument, camera, n_frames, fps, rng, config, via=None, port_angle=None) -> Trajectory:
     duration = n_frames / fps
     times, wrists = _wrist_waypoints(camera, duration, rng, config)
+    if via is not None:
+        times, wrists = _insert_waypoint(times, wrists, *via)
     knots = len(times)
     pitch_yaw = np.clip(rng.normal(0.0, config.wrist_angle_std, (knots, 2)), -config.max_wrist_angle, config.max_wrist_angle)
     roll = rng.uniform(-math.pi, math.pi) + np.cumsum(rng.normal(0.0, config.roll_step_std, knots))
@@ -82,7 +93,7 @@ def _sample_once(instrument, camera, n_frames, fps, rng, config) -> Trajectory:
     t = np.arange(n_frames) / fps
     wrist = PchipInterpolator(times, wrists)(t)
     joints = np.column_stack([PchipInterpolator(times, pitch_yaw)(t), PchipInterpolator(times, jaw)(t)])
-    port = _port(rng, config)
+    port = _port(rng, config, port_angle)
     T = shaft_frames(wrist, wrist - port, PchipInterpolator(times, roll)(t))
     return Trajectory(T, instrument.clamp_joints(joints), fps, port)
 
@@ -125,8 +136,21 @@ def _jaw_waypoints(limits: tuple[float, float], knots: int, rng) -> np.ndarray:
     return np.array(values)
 
 
-def _port(rng, config) -> np.ndarray:
-    angle = rng.uniform(0, 2 * math.pi)
+def _insert_waypoint(times, points, t, point, clearance: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+    """Adds the knot (t, point); interior knots closer than `clearance` s go, so the
+    reach into the forced point stays as smooth as the others."""
+    keep = np.abs(times - t) >= clearance
+    keep[0] = keep[-1] = True
+    times, points = np.append(times[keep], t), np.vstack([points[keep], point])
+    order = np.argsort(times, kind="stable")
+    times, points = times[order], points[order]
+    unique = np.concatenate([[True], np.diff(times) > 1e-6])  # PCHIP needs increasing knots
+    return times[unique], points[unique]
+
+
+def _port(rng, config, angle: float | None = None) -> np.ndarray:
+    drawn = rng.uniform(0, 2 * math.pi)
+    angle = drawn if angle is None else angle
     r = rng.uniform(*config.port_distance)
     return np.array([r * math.cos(angle), r * math.sin(angle), rng.uniform(-0.04, 0.0)])
 

@@ -1,0 +1,423 @@
+"""Several instruments in view: split the tool mask into instances, track them, keep the target.
+
+The segmenter labels every instrument "tool" (1). Here each frame's tool pixels become
+instances (connected components of the slightly opened mask, specks dropped) that are
+tracked through the episode by overlap with where each track was last seen, shifted by its
+motion. Crossing instruments merge into one component; its pixels are split between the
+tracks that overlap it, each pixel going to the track whose predicted region and shaft
+axis are nearest. Instruments already touching when first seen (no history) are told
+apart by where their shafts enter the view: each stretch of the image border a component
+crosses seeds one shaft. A track unseen for up to `memory_frames` frames is re-identified
+when a component reappears near its predicted region.
+
+Episode files (DESIGN.md, "Stage contracts"): `instances/000000.png` (8-bit track ids,
+0 = no instrument), `masks_all/` (the masks as segmented), `masks/` rewritten so that only
+the target instrument is tool (1); the others become background, i.e. unexplained pixels
+the fit treats as occluders. `instances.json` records the choice.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import cv2
+import numpy as np
+
+from surgvil_label.files import staged_dir, write_json
+
+Target = tuple[int, int] | Literal["auto"]
+MARKER = ".instances.json"  # inside a rewritten masks/: its originals are in masks_all/
+_K3 = np.ones((3, 3), np.uint8)
+
+
+@dataclass(frozen=True)
+class InstanceConfig:
+    open_radius_px: int = 1  # opening that breaks 1-2 px bridges between touching instruments
+    min_area_frac: float = 5e-4  # components smaller than this fraction of the frame are specks
+    memory_frames: int = 10  # a track unseen for longer is finished
+    max_extrapolate_frames: int = 5  # motion is extrapolated at most this far into a disappearance
+    link_fraction: float = 0.2  # a component belongs to a track covering this much of its predicted region
+    reid_frac: float = 0.15  # a lost track is re-identified within this fraction of the image diagonal
+    region_weight: float = 8.0  # cost per px outside a track's predicted region, against 1 per px off its axis
+    region_cap_px: float = 3.0  # ... counted up to this many px, so unseen shaft parts go by the axis
+    entry_min_frac: float = 0.03  # a shaft meets the border along at least this fraction of the image's short side
+    entry_inset_frac: float = 0.1  # entries are looked for this far inside the image border
+    entry_depth_frac: float = 0.3  # a newly entering shaft's axis is fitted this deep into the image
+    snap_px: int = 20  # a target point this close to an instrument selects it
+
+    def __post_init__(self):
+        if self.open_radius_px < 0 or not 0 <= self.min_area_frac < 1 or self.memory_frames < 0:
+            raise ValueError(f"bad instance config: {self}")
+
+
+@dataclass
+class _Track:
+    id: int
+    mask: np.ndarray  # (H, W) bool where it was last seen
+    last_seen: int  # frame index
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))  # px/frame (x, y) of the centroid
+
+    @property
+    def centroid(self) -> np.ndarray:
+        ys, xs = np.nonzero(self.mask)
+        return np.array([xs.mean(), ys.mean()])
+
+
+class _Tracker:
+    """One frame at a time: tool mask (H, W) bool in, track ids (H, W) uint8 out."""
+
+    def __init__(self, config: InstanceConfig):
+        self.config, self.tracks, self.t, self.next_id = config, {}, 0, 1
+
+    def step(self, tool: np.ndarray) -> np.ndarray:
+        c, t = self.config, self.t
+        self.tracks = {k: tr for k, tr in self.tracks.items() if t - tr.last_seen <= c.memory_frames + 1}
+        preds = {k: self._predict(tr) for k, tr in self.tracks.items()}
+        active = [k for k, tr in self.tracks.items() if tr.last_seen == t - 1]
+        parts: dict[int, np.ndarray] = {}
+        unclaimed = []
+        for comp in _components(tool, c):
+            linked = [k for k in active if _linked(comp, preds[k], c.link_fraction)]
+            seeds = _new_entries(comp, [preds[k] for k in linked], c)
+            if len(linked) + len(seeds) < 2:
+                (unclaimed.append(comp) if not linked else _add(parts, linked[0], comp))
+                continue
+            split = _split(comp, [(preds[k], None) for k in linked] + seeds, c)
+            for k, part in zip(linked, split):
+                _add(parts, k, part)
+            unclaimed += [part for part in split[len(linked):] if part.any()]
+        for comp in sorted(unclaimed, key=lambda m: -m.sum()):
+            lost = {k: preds[k] for k in self.tracks if k not in parts}
+            _add(parts, _reidentify(comp, lost, c) or self._new_id(), comp)
+        labels = np.zeros(tool.shape, np.uint8)
+        for k in sorted(parts, key=lambda k: -parts[k].sum()):  # smaller parts stay on top
+            labels[parts[k]] = k
+        labels = _grow(labels, tool)
+        self._update(labels)
+        self.t += 1
+        return labels
+
+    def _predict(self, tr: _Track) -> np.ndarray:
+        """Where a track is expected in the current frame (H, W) bool: moved on at its velocity."""
+        dx, dy = tr.velocity * min(self.t - tr.last_seen, self.config.max_extrapolate_frames)
+        moved = cv2.warpAffine(tr.mask.astype(np.uint8), np.float32([[1, 0, dx], [0, 1, dy]]), tr.mask.shape[::-1],
+                               flags=cv2.INTER_NEAREST)
+        return moved > 0
+
+    def _new_id(self) -> int:
+        if self.next_id > 255:
+            raise ValueError("more than 255 instrument tracks in one episode; the tool masks are too fragmented "
+                             "to track (check the segmentation) or split the video into shorter episodes")
+        self.next_id += 1
+        return self.next_id - 1
+
+    def _update(self, labels: np.ndarray) -> None:
+        for k in np.unique(labels[labels > 0]):
+            mask = labels == k
+            tr = self.tracks.get(int(k))
+            if tr is None:
+                self.tracks[int(k)] = _Track(int(k), mask, self.t)
+                continue
+            old, gap = tr.centroid, self.t - tr.last_seen
+            tr.mask, tr.last_seen = mask, self.t
+            # Smoothed: a partial occlusion moves the centroid without the instrument moving.
+            tr.velocity = 0.5 * tr.velocity + 0.5 * (tr.centroid - old) / gap
+
+
+def _add(parts: dict[int, np.ndarray], k: int, part: np.ndarray) -> None:
+    parts[k] = parts[k] | part if k in parts else part
+
+
+def _components(tool: np.ndarray, config: InstanceConfig) -> list[np.ndarray]:
+    """Connected components (each (H, W) bool) of the opened tool mask, specks dropped."""
+    mask = tool.astype(np.uint8)
+    if config.open_radius_px:
+        r = config.open_radius_px
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    min_area = max(1.0, config.min_area_frac * tool.size)
+    return [labels == i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= min_area]
+
+
+def _linked(comp: np.ndarray, pred: np.ndarray, fraction: float) -> bool:
+    """Whether a component covers enough of a track's predicted region, or lies mostly inside it."""
+    inter = np.count_nonzero(comp & pred)
+    return inter > 0 and (inter >= fraction * np.count_nonzero(pred) or inter >= 0.5 * np.count_nonzero(comp))
+
+
+def _border_runs(comp: np.ndarray, min_px: int, inset: int) -> list[np.ndarray]:
+    """Where a component crosses a loop `inset` px inside the image border: runs of at least
+    `min_px` pixels, each (N, 2) x, y, following the loop round (so a run may turn a corner).
+
+    Inside, not on, the border: the view's edge is often dark (vignetting) or hidden by
+    tissue, so a shaft from outside the view first shows a little way in.
+    """
+    h, w = comp.shape
+    comp = comp[inset:h - inset, inset:w - inset]
+    h, w = comp.shape
+    xs = np.r_[np.arange(w), np.full(h - 1, w - 1), np.arange(w - 2, -1, -1), np.zeros(h - 2, int)]
+    ys = np.r_[np.zeros(w, int), np.arange(1, h), np.full(w - 1, h - 1), np.arange(h - 2, 0, -1)]
+    on = comp[ys, xs]
+    if on.all() or not on.any():
+        return [np.stack([xs, ys], 1) + inset] if on.all() else []
+    start = int(np.argmin(on))  # begin off the component, so no run wraps past the end
+    xs, ys, on = np.roll(xs, -start), np.roll(ys, -start), np.roll(on, -start)
+    edges = np.flatnonzero(np.diff(np.r_[0, on.astype(np.int8), 0]))
+    return [np.stack([xs[a:b], ys[a:b]], 1) + inset for a, b in zip(edges[::2], edges[1::2]) if b - a >= min_px]
+
+
+def _new_entries(comp: np.ndarray, preds: list[np.ndarray], config: InstanceConfig) -> list[tuple]:
+    """Shafts entering a component at the border where no linked track enters: (region, border point) each.
+
+    Instruments reach into an endoscope's view from outside it, so each stretch of border a
+    component crosses is one shaft. The region is the component within `entry_depth_frac`
+    of that stretch (nearer it than any other stretch); it seeds a shaft axis.
+    """
+    h, w = comp.shape
+    runs = _border_runs(comp, max(3, int(config.entry_min_frac * min(h, w))), int(config.entry_inset_frac * min(h, w)))
+    if len(runs) < 2 and not preds:
+        return []
+    distances = []
+    for run in runs:
+        mask = np.ones(comp.shape, np.uint8)
+        mask[run[:, 1], run[:, 0]] = 0
+        distances.append(cv2.distanceTransform(mask, cv2.DIST_L2, 3))
+    nearest = np.argmin(distances, axis=0) if distances else None
+    # A track's entry slides along the border as it moves: known within a shaft's width or so.
+    tolerance = config.entry_min_frac * 2 * min(h, w)
+    near = [cv2.distanceTransform((~p).astype(np.uint8), cv2.DIST_L2, 3) for p in preds]
+    entries = []
+    for i, run in enumerate(runs):
+        if any(d[run[:, 1], run[:, 0]].min() <= tolerance for d in near):
+            continue
+        region = comp & (nearest == i) & (distances[i] <= config.entry_depth_frac * min(h, w))
+        entries.append((region, run.mean(0)))
+    return entries
+
+
+def _split(comp: np.ndarray, regions: list[tuple], config: InstanceConfig) -> list[np.ndarray]:
+    """A merged component's pixels (H, W) bool, each given to the region (H, W) bool of least cost.
+
+    Cost = distance (px) to the region's shaft axis (principal axis, as far as the region
+    reaches, or on past its far end for a shaft seen only where it enters at border point
+    (x, y)) + `region_weight` x distance to the region (counted up to `region_cap_px`).
+    The axis decides along straight shafts, also for shaft parts not seen before, so a
+    crossing is not taken for two shafts bouncing off each other; the region term keeps
+    an axis from claiming another instrument's pixels it passes near.
+    """
+    ys, xs = np.nonzero(comp)
+    points = np.stack([xs, ys], 1).astype(float)
+    costs = []
+    for region, border_point in regions:
+        outside = cv2.distanceTransform((~region).astype(np.uint8), cv2.DIST_L2, 3)[ys, xs]
+        costs.append(_axis_distance(region, points, border_point)
+                     + config.region_weight * np.minimum(outside, config.region_cap_px))
+    best = np.argmin(np.stack(costs), axis=0)
+    parts = [np.zeros_like(comp) for _ in regions]
+    for i, part in enumerate(parts):
+        part[ys[best == i], xs[best == i]] = True
+    return parts
+
+
+def _axis_distance(region: np.ndarray, points: np.ndarray, border_point=None) -> np.ndarray:
+    """Distance (px) of points (N, 2) x, y from the axis segment of a region (H, W) bool.
+
+    The segment is the region's principal axis, cut where its pixels end along it, so two
+    instruments meeting end to end (nearly collinear) are told apart by where each stops;
+    with a `border_point` the end away from it stays open.
+    """
+    ys, xs = np.nonzero(region)
+    if len(xs) < 2:
+        return np.zeros(len(points))
+    coords = np.stack([xs, ys], 1).astype(float)
+    mean = coords.mean(0)
+    direction = np.linalg.eigh(np.cov((coords - mean).T))[1][:, -1]
+    along = (coords - mean) @ direction
+    lo, hi = along.min(), along.max()
+    if border_point is not None:
+        inward = (np.asarray(border_point) - mean) @ direction < 0
+        lo, hi = (lo, np.inf) if inward else (-np.inf, hi)
+    d = points - mean
+    s = d @ direction
+    beyond = np.maximum(s - hi, 0) + np.maximum(lo - s, 0)
+    return np.hypot(d[:, 0] * direction[1] - d[:, 1] * direction[0], beyond)
+
+
+def _reidentify(comp: np.ndarray, lost: dict[int, np.ndarray], config: InstanceConfig) -> int | None:
+    """The unassigned track nearest to a component (px from its predicted region), if near enough."""
+    best, best_distance = None, config.reid_frac * float(np.hypot(*comp.shape))
+    for k, region in lost.items():
+        if not region.any():  # moved out of the image
+            continue
+        distance = cv2.distanceTransform((~region).astype(np.uint8), cv2.DIST_L2, 3)[comp].min()
+        if distance <= best_distance:
+            best, best_distance = k, distance
+    return best
+
+
+def _grow(labels: np.ndarray, tool: np.ndarray) -> np.ndarray:
+    """Spreads ids through the tool pixels they touch, so the opening's losses (thin jaws) are
+    given back to their instrument; pixels connected to no instance stay 0."""
+    pending = tool & (labels == 0)
+    while pending.any():
+        grown = cv2.dilate(labels, _K3)
+        fill = pending & (grown > 0)
+        if not fill.any():
+            break
+        labels[fill] = grown[fill]
+        pending &= ~fill
+    return labels
+
+
+def track_instances(tool_masks: Iterable[np.ndarray],
+                    config: InstanceConfig = InstanceConfig()) -> Iterator[np.ndarray]:
+    """Track ids (H, W) uint8 per frame for tool masks (H, W) bool, in order.
+
+    0 is no instrument; k >= 1 is track k, the same instrument in every frame it is seen
+    (through crossings and disappearances of up to `config.memory_frames` frames). Ids
+    count up in order of first appearance (in one frame, larger instruments first).
+    """
+    tracker = _Tracker(config)
+    for tool in tool_masks:
+        yield tracker.step(np.asarray(tool, dtype=bool))
+
+
+def parse_target(text: str) -> Target:
+    """`"auto"` or `"X,Y"` (pixels of the first frame) as given on the CLI or in the upload form."""
+    text = text.strip().lower()
+    if text == "auto":
+        return "auto"
+    try:
+        x, y = (int(round(float(v))) for v in text.split(","))
+    except (ValueError, OverflowError):
+        raise ValueError(f"target {text!r}: give 'auto' or a point X,Y in pixels of the first frame, "
+                         "e.g. 410,220") from None
+    return x, y
+
+
+def choose_target(first: np.ndarray, frames_visible: dict[int, int], target: Target,
+                  snap_px: int = InstanceConfig.snap_px) -> int:
+    """The target track id.
+
+    `first` is the first frame's ids (H, W) uint8; `frames_visible` maps each id to the
+    frames it is seen in. A point (x, y) (pixels of the first frame, x right, y down)
+    picks the instrument under it, or the nearest within `snap_px`. "auto" picks the
+    instrument visible in the most frames (ties: the earlier id). The masks carry no
+    instrument type, so "auto" cannot prefer the episode's instrument kind.
+    """
+    if target == "auto":
+        if not frames_visible:
+            raise ValueError("no instrument in any mask of the episode; check the segmentation")
+        return max(sorted(frames_visible), key=lambda k: frames_visible[k])
+    x, y = target
+    h, w = first.shape
+    if not (0 <= x < w and 0 <= y < h):
+        raise ValueError(f"target ({x}, {y}) is outside the {w}x{h} first frame; give X,Y inside it or 'auto'")
+    if first[y, x]:
+        return int(first[y, x])
+    if not first.any():
+        raise ValueError(f"target ({x}, {y}): no instrument in the first frame; use 'auto' or a later episode start")
+    ids = [int(k) for k in np.unique(first[first > 0])]
+    distances = [cv2.distanceTransform((first != k).astype(np.uint8), cv2.DIST_L2, 5)[y, x] for k in ids]
+    if min(distances) > snap_px:
+        ys, xs = np.nonzero(first)
+        centres = ", ".join(f"{k} at ({xs[first[ys, xs] == k].mean():.0f}, {ys[first[ys, xs] == k].mean():.0f})"
+                            for k in ids)
+        raise ValueError(f"target ({x}, {y}): no instrument within {snap_px} px in the first frame "
+                         f"(instruments there: {centres}); click on one or use 'auto'")
+    return ids[int(np.argmin(distances))]
+
+
+def identity_switches(pred: Iterable[np.ndarray], gt: Iterable[np.ndarray], min_iou: float = 0.5) -> int:
+    """How often a ground-truth instrument's matched predicted id changes over the episode.
+
+    Per frame, predicted and true ids (H, W) uint8 are matched one-to-one by IoU (pairs
+    under `min_iou` unmatched); a switch is a true id matched to another predicted id than
+    at its previous match (frames where it is unmatched are skipped), as in CLEAR MOT.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    last: dict[int, int] = {}
+    switches = 0
+    for p, g in zip(pred, gt, strict=True):
+        p_ids, g_ids = np.unique(p[p > 0]), np.unique(g[g > 0])
+        iou = np.array([[np.count_nonzero((g == a) & (p == b)) / np.count_nonzero((g == a) | (p == b))
+                         for b in p_ids] for a in g_ids]).reshape(len(g_ids), len(p_ids))
+        for i, j in zip(*linear_sum_assignment(-iou)):
+            if iou[i, j] >= min_iou:
+                a, b = int(g_ids[i]), int(p_ids[j])
+                switches += a in last and last[a] != b
+                last[a] = b
+    return switches
+
+
+def write_instances(folder: str | Path, target: Target = "auto", config: InstanceConfig = InstanceConfig(),
+                    progress: Callable[[int, int], None] | None = None) -> dict:
+    """Tracks the instruments of an episode folder's masks and keeps only the target as tool.
+
+    Writes `instances/` (ids per frame), `masks_all/` (the masks as segmented, once),
+    `masks/` (tool = the target only; needle kept) and `instances.json`, each folder
+    staged and renamed into place. Run again (another target), it starts from
+    `masks_all/`; after a new segmentation (masks/ without the marker) from `masks/`.
+    """
+    folder = Path(folder)
+    rewritten = (folder / "masks" / MARKER).exists() and (folder / "masks_all").is_dir()
+    source = folder / ("masks_all" if rewritten else "masks")
+    files = _mask_files(source)
+    tracks: dict[int, list[int]] = {}  # id -> frames seen
+    with staged_dir(folder / "instances", overwrite=True) as stage:
+        tools = (_tool(_read(f)) for f in files)
+        for i, ids in enumerate(track_instances(tools, config)):
+            cv2.imwrite(str(stage / f"{i:06d}.png"), ids)
+            for k in np.unique(ids[ids > 0]):
+                tracks.setdefault(int(k), []).append(i)
+            if progress:
+                progress(i + 1, 2 * len(files))
+        first = _read(stage / "000000.png")
+        chosen = choose_target(first, {k: len(v) for k, v in tracks.items()}, target, config.snap_px)
+    if not rewritten:
+        with staged_dir(folder / "masks_all", overwrite=True) as stage:
+            for f in files:
+                shutil.copyfile(f, stage / f.name)
+        source = folder / "masks_all"
+    document = {
+        "target": chosen, "chosen_by": "auto" if target == "auto" else "point",
+        "point": None if target == "auto" else [int(v) for v in target], "frames": len(files),
+        "tracks": [{"id": k, "frames_visible": len(v), "first": v[0], "last": v[-1]}
+                   for k, v in sorted(tracks.items())],
+        "identity_switches": None,  # known only against ground truth (benchmarks/instances.py)
+        "config": asdict(config),
+    }
+    with staged_dir(folder / "masks", overwrite=True) as stage:
+        for i, f in enumerate(_mask_files(source)):
+            labels, ids = _read(f), _read(folder / "instances" / f.name)
+            labels = np.where(_tool(labels), np.where(ids == chosen, 1, 0), labels).astype(np.uint8)
+            cv2.imwrite(str(stage / f.name), labels)
+            if progress:
+                progress(len(files) + i + 1, 2 * len(files))
+        write_json(stage / MARKER, {"target": chosen})
+    write_json(folder / "instances.json", document)
+    return document
+
+
+def _mask_files(masks: Path) -> list[Path]:
+    files = sorted(masks.glob("[0-9]*.png"))
+    if not files or [f.name for f in files] != [f"{i:06d}.png" for i in range(len(files))]:
+        raise ValueError(f"{masks}: expected masks 000000.png, 000001.png, ... (one per frame); "
+                         f"found {len(files)} numbered PNGs; run the segment stage first")
+    return files
+
+
+def _read(path: Path) -> np.ndarray:
+    labels = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if labels is None:
+        raise ValueError(f"{path}: unreadable mask; re-run the segment stage")
+    return labels
+
+
+def _tool(labels: np.ndarray) -> np.ndarray:
+    return (labels == 1) | (labels == 255)  # 255 is also accepted as tool (DESIGN.md)

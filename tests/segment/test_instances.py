@@ -1,0 +1,194 @@
+"""Instance tracking of several instruments: crossings, disappearances, the target choice and the episode files."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from surgvil_label.segment.instances import (MARKER, choose_target, identity_switches, parse_target, track_instances,
+                                             write_instances)
+
+H, W = 120, 160
+
+
+def shaft(tip, angle_deg, width=12):
+    """A shaft (H, W) bool from `tip` (x, y) px back out of the image along `angle_deg` (0 = +x, y down)."""
+    a = np.radians(angle_deg)
+    base = (int(tip[0] + 400 * np.cos(a)), int(tip[1] + 400 * np.sin(a)))
+    mask = np.zeros((H, W), np.uint8)
+    cv2.line(mask, (int(tip[0]), int(tip[1])), base, 1, width)
+    return mask > 0
+
+
+def paint(tools):
+    """True ids (H, W) uint8 of masks listed back to front (later ones occlude earlier ones); None = not in view."""
+    ids = np.zeros((H, W), np.uint8)
+    for k, mask in enumerate(tools, start=1):
+        if mask is not None:
+            ids[mask] = k
+    return ids
+
+
+def crossing_clip(frames=25):
+    """Tool 1 moves right, tool 2 left, their shafts crossing in an X that slides out of the bottom edge."""
+    return [paint([shaft((20 + 5 * t, 40), 120), shaft((140 - 5 * t, 50), 60)]) for t in range(frames)]
+
+
+def majority(pred, gt, k):
+    values = pred[gt == k]
+    values = values[values > 0]
+    return int(np.bincount(values).argmax()) if len(values) else 0
+
+
+def ids_kept(pred, gt, k):
+    """Whether true instrument k carries one predicted id, its own, in every frame it is seen."""
+    ids = {majority(p, g, k) for p, g in zip(pred, gt) if (g == k).any()}
+    return len(ids) == 1 and 0 not in ids
+
+
+def iou(a, b):
+    return np.count_nonzero(a & b) / max(np.count_nonzero(a | b), 1)
+
+
+def test_crossing_shafts_keep_their_ids():
+    gt = crossing_clip()
+    pred = list(track_instances(g > 0 for g in gt))
+    merged = [t for t, g in enumerate(gt) if cv2.connectedComponents((g > 0).astype(np.uint8))[0] == 2]
+    assert len(merged) >= 5, "the clip must contain frames where the shafts touch"
+    assert ids_kept(pred, gt, 1) and ids_kept(pred, gt, 2)
+    assert majority(pred[0], gt[0], 1) != majority(pred[0], gt[0], 2)
+    assert identity_switches(pred, gt) == 0
+    # Inside the crossing the blob is split close to the truth, not just labelled by its majority.
+    assert min(iou(pred[t] == k, gt[t] == k) for t in merged for k in (1, 2)) > 0.8
+    assert all(set(np.unique(p)) == {0, 1, 2} and p.dtype == np.uint8 for p in pred)
+
+
+def test_pivoting_shafts_that_cross_keep_their_ids():
+    """Shafts through fixed ports (pivots outside the image) sweep across each other and back."""
+    gt = []
+    for t in range(30):
+        swing = 30 * np.sin(np.pi * t / 29)  # degrees
+        gt.append(paint([shaft((50 + 2 * swing, 60), 135 - swing), shaft((110 - 2 * swing, 60), 45 + swing, 10)]))
+    pred = list(track_instances(g > 0 for g in gt))
+    assert identity_switches(pred, gt) == 0
+    assert ids_kept(pred, gt, 1) and ids_kept(pred, gt, 2)
+
+
+def test_an_instrument_out_of_view_for_5_frames_keeps_its_id_and_a_new_one_gets_the_next():
+    gt = []
+    for t in range(24):
+        tools = [shaft((30 + t, 40), 150), None if 8 <= t < 13 else shaft((120 - t, 60), 30), None]
+        if t >= 18:
+            tools[2] = shaft((80, 20), 270, 8)  # a third instrument from the top
+        gt.append(paint(tools))
+    pred = list(track_instances(g > 0 for g in gt))
+    assert identity_switches(pred, gt) == 0
+    assert ids_kept(pred, gt, 1) and ids_kept(pred, gt, 2) and ids_kept(pred, gt, 3)
+    hidden = majority(pred[0], gt[0], 2)
+    assert all(not (p == hidden).any() for p in pred[8:13])
+    assert majority(pred[18], gt[18], 3) == 3  # a newcomer gets the next id, not a finished one's
+
+
+def test_instruments_touching_from_the_first_frame_are_told_apart_by_where_they_enter():
+    """Three shafts meeting in the middle, from the left, the bottom right and the top: one blob, no history."""
+    gt = [paint([shaft((78 + t, 60), 170), shaft((84 + t, 62), 30, 10), shaft((80 + t, 56), 280, 8)]) for t in range(6)]
+    assert cv2.connectedComponents((gt[0] > 0).astype(np.uint8))[0] == 2
+    pred = list(track_instances(g > 0 for g in gt))
+    assert all(ids_kept(pred, gt, k) for k in (1, 2, 3)) and identity_switches(pred, gt) == 0
+    assert min(iou(pred[t] == majority(pred[t], gt[t], k), gt[t] == k) for t in range(6) for k in (1, 2, 3)) > 0.7
+
+
+def test_specks_are_dropped_and_thin_parts_kept_with_their_instrument():
+    jaw = np.zeros((H, W), np.uint8)
+    cv2.line(jaw, (80, 60), (100, 55), 1, 1)  # 1 px wide: the opening removes it
+    tool = shaft((80, 60), 180) | (jaw > 0)
+    tool[5:7, 5:7] = True  # a 2x2 speck
+    ids = next(track_instances([tool]))
+    assert ids[5, 5] == 0 and (ids[jaw > 0] == 1).all()
+    assert set(np.unique(ids)) == {0, 1}
+
+
+def test_identity_switches_counts_a_swap():
+    gt = crossing_clip(6)
+    swapped = [g if t < 3 else np.choose(g, [0, 2, 1]).astype(np.uint8) for t, g in enumerate(gt)]
+    assert identity_switches(gt, gt) == 0
+    assert identity_switches(swapped, gt) == 2  # both instruments change id once
+
+
+def test_choose_target_by_point_auto_and_refusals():
+    first = paint([shaft((40, 40), 120), shaft((120, 50), 60)])
+    assert choose_target(first, {1: 10, 2: 12}, (40, 45)) == 1
+    assert choose_target(first, {1: 10, 2: 12}, (125, 40)) == 2  # just off the tip: nearest within 20 px
+    assert choose_target(first, {1: 10, 2: 12}, "auto") == 2  # visible longest
+    assert choose_target(first, {1: 12, 2: 12}, "auto") == 1  # ties: the earlier id
+    with pytest.raises(ValueError, match=r"no instrument within 20 px.*1 at \("):
+        choose_target(first, {1: 10, 2: 12}, (80, 5))
+    with pytest.raises(ValueError, match="outside the 160x120 first frame"):
+        choose_target(first, {1: 10, 2: 12}, (200, 5))
+    with pytest.raises(ValueError, match="no instrument in any mask"):
+        choose_target(np.zeros_like(first), {}, "auto")
+    assert parse_target(" AUTO ") == "auto" and parse_target("410,220") == (410, 220)
+    for bad in ("left one", "1,2,3", "inf,2"):
+        with pytest.raises(ValueError, match="give 'auto' or a point X,Y"):
+            parse_target(bad)
+
+
+@pytest.fixture
+def two_tool_episode(synth_episode, tmp_path):
+    """An episode folder of a tiny video whose masks are replaced by the crossing clip (plus a needle)."""
+    from surgvil_label import pipeline
+    from surgvil_label.video import Camera
+
+    clip = synth_episode(frames=12, width=W, height=H, seed=5)
+    folder = tmp_path / "episode"
+    pipeline.create_episode(folder, clip / "video.mp4", "lnd", "pick up the needle",
+                            Camera.load(clip / "camera.json"))
+    (folder / "masks").mkdir()
+    gt = crossing_clip(12)
+    for t, g in enumerate(gt):
+        labels = (g > 0).astype(np.uint8)
+        labels[5:8, 60:100] = 2  # needle pixels stay needle
+        cv2.imwrite(str(folder / "masks" / f"{t:06d}.png"), labels)
+    return folder, gt
+
+
+def read_all(folder):
+    return [cv2.imread(str(p), cv2.IMREAD_UNCHANGED) for p in sorted(folder.glob("*.png"))]
+
+
+def test_write_instances_keeps_only_the_target_as_tool(two_tool_episode):
+    folder, gt = two_tool_episode
+    original = read_all(folder / "masks")
+    document = write_instances(folder, (135, 55))
+    assert document["target"] == 2 and document["chosen_by"] == "point" and document["point"] == [135, 55]
+    assert [t["id"] for t in document["tracks"]] == [1, 2]
+    assert all(t["frames_visible"] == 12 and (t["first"], t["last"]) == (0, 11) for t in document["tracks"])
+    assert json.loads((folder / "instances.json").read_text()) == document
+    assert [np.array_equal(a, b) for a, b in zip(read_all(folder / "masks_all"), original)] == [True] * 12
+    masks, instances = read_all(folder / "masks"), read_all(folder / "instances")
+    assert len(masks) == len(instances) == 12 and (folder / "masks" / MARKER).exists()
+    for m, ids, g, o in zip(masks, instances, gt, original):
+        assert np.array_equal(m == 1, ids == 2)  # tool = the target instance, nothing else
+        assert np.array_equal(m == 2, o == 2)  # needle untouched
+        assert iou(m == 1, g == 2) > 0.8
+    assert not any(p.name.endswith(".partial") for p in folder.iterdir())
+
+
+def test_write_instances_again_starts_from_the_originals(two_tool_episode):
+    folder, gt = two_tool_episode
+    original = read_all(folder / "masks")
+    write_instances(folder, (135, 55))
+    document = write_instances(folder, "auto")
+    assert document["target"] == 1 and document["chosen_by"] == "auto" and document["point"] is None
+    assert [np.array_equal(a, b) for a, b in zip(read_all(folder / "masks_all"), original)] == [True] * 12
+    assert all(iou(m == 1, g == 1) > 0.8 for m, g in zip(read_all(folder / "masks"), gt))
+
+
+def test_write_instances_refuses_a_point_off_the_instruments_and_changes_nothing(two_tool_episode):
+    folder, _ = two_tool_episode
+    original = read_all(folder / "masks")
+    with pytest.raises(ValueError, match="no instrument within 20 px"):
+        write_instances(folder, (80, 5))
+    assert [np.array_equal(a, b) for a, b in zip(read_all(folder / "masks"), original)] == [True] * 12
+    assert not (folder / "masks_all").exists() and not (folder / "instances").exists()
