@@ -68,6 +68,7 @@ class Video(Base):
     task: Mapped[str] = mapped_column(Text)
     camera: Mapped[dict]
     camera_estimated: Mapped[bool]
+    target: Mapped[str | None] = mapped_column(String(32))  # "X,Y" or "auto" with several instruments in view
     uploaded_by: Mapped[str] = mapped_column(String(128))
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
 

@@ -53,6 +53,7 @@ class VideoPublic(BaseModel):
     task: str
     camera: dict
     camera_estimated: bool
+    target: str | None
     uploaded_by: str
     created_at: dt.datetime
     episodes: list[EpisodePublic]

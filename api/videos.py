@@ -25,6 +25,7 @@ class UploadForm:
     task: str
     camera: Camera | None
     ranges: list[tuple[int, int]] | None
+    target: str | None = None
 
 
 def parse_form(fields: dict[str, str]) -> UploadForm:
@@ -43,7 +44,18 @@ def parse_form(fields: dict[str, str]) -> UploadForm:
             raise ValueError(f"camera: not the camera.json of DESIGN.md ({e}); "
                              'give {"width","height","fx","fy","cx","cy","dist"} or leave it out') from None
     ranges = parse_ranges(fields["episodes"]) if fields.get("episodes", "").strip() else None
-    return UploadForm(instrument, task, camera, ranges)
+    target = fields.get("target", "").strip() or None
+    if target is not None:
+        from surgvil_label.segment.instances import parse_target
+
+        try:
+            point = parse_target(target)
+        except ValueError as e:
+            raise ValueError(f"target: {e}") from None
+        if point != "auto" and not all(0 <= v < 100_000 for v in point):
+            raise ValueError(f"target: {target!r} is not a pixel of the first frame")
+        target = point if point == "auto" else f"{point[0]},{point[1]}"
+    return UploadForm(instrument, task, camera, ranges, target)
 
 
 def parse_ranges(text: str) -> list[tuple[int, int]]:
@@ -69,7 +81,7 @@ def register_video(session: Session, storage: Storage, received: ReceivedUpload,
         ranges = form.ranges or [(0, info.frames)]
         camera = form.camera or Camera.from_fov(info.width, info.height)
         for start, end in ranges:  # the same checks the pipeline makes, before anything is stored
-            plan_episode(received.path, form.instrument, form.task, camera, start, end)
+            plan_episode(received.path, form.instrument, form.task, camera, start, end, form.target)
     except ValueError as e:  # say the client's file name, not where the server keeps it
         raise ValueError(str(e).replace(str(received.path), name).replace(received.path.name, name)) from None
     with av.open(str(received.path)) as container:
@@ -78,7 +90,7 @@ def register_video(session: Session, storage: Storage, received: ReceivedUpload,
     video = Video(sha256=received.sha256, filename=name, path=str(relative),
                   size_bytes=received.size, frames=info.frames, fps=info.fps, width=info.width, height=info.height,
                   codec=info.codec, instrument=form.instrument, task=form.task, camera=camera.to_dict(),
-                  camera_estimated=form.camera is None, uploaded_by=actor)
+                  camera_estimated=form.camera is None, target=form.target, uploaded_by=actor)
     session.add(video)
     session.flush()
     session.add(AuditEvent(actor=actor, action="upload", video_id=video.id,
@@ -91,7 +103,7 @@ def add_episodes(session: Session, storage: Storage, video: Video, ranges: list[
                  actor: str) -> list[Episode]:
     """New episodes of a stored video, each with its folder (episode.json, camera.json)."""
     camera = Camera.from_dict(video.camera)
-    planned = [plan_episode(storage.video(video.path), video.instrument, video.task, camera, s, e)[0]
+    planned = [plan_episode(storage.video(video.path), video.instrument, video.task, camera, s, e, video.target)[0]
                for s, e in ranges]
     episodes = [Episode(video=video, start=p.start, end=p.end) for p in planned]
     session.add_all(episodes)

@@ -82,6 +82,9 @@ def _parser() -> argparse.ArgumentParser:
                        help="use these masks (000000.png = frame START) instead of segmenting")
     label.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
     label.add_argument("--no-depth-calibration", action="store_true", help="report depths as fitted")
+    label.add_argument("--target", default=None, metavar="X,Y|auto",
+                       help="with several instruments in view, the one to fit: a point on the first frame (pixels) "
+                            "or 'auto' (the one visible longest); default: every tool pixel is the instrument")
     label.add_argument("--overwrite", action="store_true", help="replace the files of an existing episode folder")
     label.set_defaults(run=_label)
 
@@ -146,7 +149,7 @@ def _label(args) -> int:
         print("label: no --camera given; intrinsics estimated from a 60 degree field of view", file=sys.stderr)
     poses = pipeline.label(args.out, args.video, args.instrument, args.task, camera, args.start, args.end, args.masks,
                            progress=_stage_progress(), device=args.device,
-                           calibrate_depth=not args.no_depth_calibration)
+                           calibrate_depth=not args.no_depth_calibration, target=args.target)
     needle = json.loads((args.out / "needle.json").read_text())
     print(f"{args.out}: {len(poses['frames'])} frames labeled at {poses['fit']['frames_per_second']:.1f} frames/s, "
           f"{len(poses['low_confidence_frames'])} low-confidence; needle: "

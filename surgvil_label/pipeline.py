@@ -5,8 +5,9 @@ video, which frames, which instrument, the task) and `camera.json`; each stage r
 the folder and adds its own files (DESIGN.md, "Stage contracts"), written atomically,
 so any stage can be run again alone and a failed stage leaves the earlier files intact:
 
-    segment -> masks/      needle -> needle.json      fit -> poses.json (depth-calibrated)
-    actions -> actions.parquet      overlay -> overlay.mp4
+    segment -> masks/      instances -> instances/, masks/ of the target alone (with a target)
+    needle -> needle.json      fit -> poses.json (depth-calibrated)      actions -> actions.parquet
+    camera -> camera_motion.json      overlay -> overlay.mp4
 
 Mask files count from the episode's first frame: masks/000000.png is frame `start`.
 """
@@ -23,7 +24,7 @@ from surgvil_label.files import staged_dir, write_json
 from surgvil_label.instruments import available_instruments
 from surgvil_label.video import Camera, probe_video
 
-STAGES = ("segment", "needle", "fit", "actions", "overlay")
+STAGES = ("segment", "instances", "needle", "fit", "actions", "camera", "overlay")
 StageProgress = Callable[[str, int, int], None]  # (stage, done, total)
 
 
@@ -38,6 +39,7 @@ class Episode:
     end: int  # one past the last frame
     fps: float
     camera_estimated: bool = False  # intrinsics from a default field of view, not given
+    target: str | None = None  # with several instruments in view: "X,Y" on the first frame, or "auto"
 
     @property
     def frames(self) -> int:
@@ -45,9 +47,9 @@ class Episode:
 
 
 def create_episode(folder: str | Path, video: str | Path, instrument: str, task: str, camera: Camera | None = None,
-                   start: int = 0, end: int | None = None) -> Episode:
+                   start: int = 0, end: int | None = None, target: str | None = None) -> Episode:
     """Validates the inputs and writes `episode.json` and `camera.json` into `folder`."""
-    episode, camera = plan_episode(video, instrument, task, camera, start, end)
+    episode, camera = plan_episode(video, instrument, task, camera, start, end, target)
     write_episode(folder, episode, camera)
     return episode
 
@@ -58,7 +60,7 @@ def write_episode(folder: str | Path, episode: Episode, camera: Camera) -> None:
 
 
 def plan_episode(video: str | Path, instrument: str, task: str, camera: Camera | None = None, start: int = 0,
-                 end: int | None = None) -> tuple[Episode, Camera]:
+                 end: int | None = None, target: str | None = None) -> tuple[Episode, Camera]:
     """The episode and camera the inputs describe, or a ValueError saying what is wrong with them.
 
     Without a camera the intrinsics are estimated from a 60 degree horizontal field of
@@ -78,7 +80,11 @@ def plan_episode(video: str | Path, instrument: str, task: str, camera: Camera |
     if (camera.width, camera.height) != (info.width, info.height):
         raise ValueError(f"the camera is {camera.width}x{camera.height} but {video} is {info.width}x{info.height}; "
                          "give the intrinsics of the camera that recorded it")
-    return Episode(str(video), instrument, task.strip(), start, end, info.fps, estimated), camera
+    if target is not None:
+        from surgvil_label.segment.instances import parse_target
+
+        parse_target(target)  # refused here, before anything is written
+    return Episode(str(video), instrument, task.strip(), start, end, info.fps, estimated, target), camera
 
 
 def load_episode(folder: str | Path) -> Episode:
@@ -108,6 +114,27 @@ def run_segment(folder: str | Path, progress: StageProgress | None = None, devic
     folder, episode = Path(folder), load_episode(folder)
     segment_video(episode.video, folder / "masks", episode.start, episode.end, checkpoint=checkpoint, device=device,
                   progress=_stage(progress, "segment"), overwrite=True)
+
+
+def run_instances(folder: str | Path, progress: StageProgress | None = None) -> dict | None:
+    """With a target: instances/ and instances.json, and masks/ holding the target alone (originals in masks_all/).
+
+    The other instruments are then unexplained pixels for the fit, as occluders are.
+    Without a target nothing changes: every tool pixel is the instrument.
+    """
+    from surgvil_label.segment.instances import parse_target, write_instances
+
+    folder, episode = Path(folder), load_episode(folder)
+    if episode.target is None:
+        return None
+    return write_instances(folder, parse_target(episode.target), progress=_stage(progress, "instances"))
+
+
+def run_camera_motion(folder: str | Path, progress: StageProgress | None = None) -> dict:
+    """camera_motion.json: per frame whether the endoscope moved, and the cuts (tool pixels excluded)."""
+    from surgvil_label.video.motion import write_camera_motion
+
+    return json.loads(write_camera_motion(folder, progress=_stage(progress, "camera")).read_text())
 
 
 def run_needle(folder: str | Path, progress: StageProgress | None = None) -> dict:
@@ -165,7 +192,10 @@ def quality_summary(folder: str | Path) -> dict:
     frames = poses["frames"]
     confidences = sorted(f["confidence"] for f in frames)
     dice = [f["quality"]["dice"] for f in frames if f["quality"].get("dice") is not None]
-    needle = folder / "needle.json"
+    needle, motion = folder / "needle.json", folder / "camera_motion.json"
+    motion = json.loads(motion.read_text()) if motion.exists() else None
+    instances = folder / "instances.json"
+    instances = json.loads(instances.read_text()) if instances.exists() else None
     return {
         "frames": len(frames),
         "mean_confidence": round(sum(confidences) / max(len(frames), 1), 4),
@@ -175,17 +205,22 @@ def quality_summary(folder: str | Path) -> dict:
         "flagged_frames": sum(1 for f in frames if f["flags"]),
         "needle_seen": needle.exists() and json.loads(needle.read_text()).get("needle") is not None,
         "fit_frames_per_second": poses["fit"]["frames_per_second"],
+        "camera_moved_frames": None if motion is None else len(motion["moved_frames"]),
+        "cuts": None if motion is None else motion["cuts"],
+        "instruments": None if instances is None else len(instances["tracks"]),
+        "target": None if instances is None else instances["target"],
     }
 
 
 def label(folder: str | Path, video: str | Path, instrument: str, task: str, camera: Camera | None = None,
           start: int = 0, end: int | None = None, masks: str | Path | None = None,
-          progress: StageProgress | None = None, device: str = "cpu", calibrate_depth: bool = True) -> dict:
+          progress: StageProgress | None = None, device: str = "cpu", calibrate_depth: bool = True,
+          target: str | None = None) -> dict:
     """Every stage in order; segmentation is skipped when masks are given. Returns poses.json.
 
     Inputs, given masks included, are checked before the folder is written to.
     """
-    episode, camera = plan_episode(video, instrument, task, camera, start, end)
+    episode, camera = plan_episode(video, instrument, task, camera, start, end, target)
     if masks is not None:
         from surgvil_label.pose.episode import mask_files
 
@@ -195,9 +230,11 @@ def label(folder: str | Path, video: str | Path, instrument: str, task: str, cam
         run_segment(folder, progress, device)
     else:
         import_masks(folder, masks)
+    run_instances(folder, progress)
     run_needle(folder, progress)
     poses = run_fit(folder, progress, device, calibrate_depth)
     run_actions(folder, progress)
+    run_camera_motion(folder, progress)
     run_overlay(folder, progress, device)
     return poses
 
@@ -206,5 +243,5 @@ def _stage(progress: StageProgress | None, name: str):
     return None if progress is None else (lambda done, total: progress(name, done, total))
 
 
-__all__ = ["STAGES", "Episode", "create_episode", "import_masks", "label", "load_episode", "plan_episode", "quality_summary", "run_actions", "run_fit",
+__all__ = ["STAGES", "Episode", "create_episode", "import_masks", "label", "load_episode", "plan_episode", "quality_summary", "run_actions", "run_camera_motion", "run_fit", "run_instances",
            "run_needle", "run_overlay", "run_segment", "write_episode"]

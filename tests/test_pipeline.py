@@ -12,7 +12,7 @@ from surgvil_label.cli import main
 from surgvil_label.pose.accuracy import pose_errors
 from surgvil_label.video import Camera, probe_video
 
-EPISODE_FILES = {"episode.json", "camera.json", "masks", "needle.json", "poses.json", "overlay.mp4", "actions.parquet"}
+EPISODE_FILES = {"episode.json", "camera.json", "masks", "needle.json", "poses.json", "overlay.mp4", "actions.parquet", "camera_motion.json"}
 
 
 @pytest.fixture(scope="module")
@@ -119,3 +119,21 @@ def test_label_segments_the_video_itself_when_no_masks_are_given(synth_episode, 
     truth = cv2.imread(str(clip / "masks" / "000003.png"), cv2.IMREAD_GRAYSCALE) == 1
     assert (predicted & truth).sum() / (predicted | truth).sum() > 0.8
     assert len(json.loads((out / "poses.json").read_text())["frames"]) == 6
+
+
+def test_with_a_target_only_that_instrument_is_left_for_the_fit(synth_episode, tmp_path):
+    clip = synth_episode(frames=10, tools=2, seed=12)
+    folder = tmp_path / "ep"
+    pipeline.create_episode(folder, clip / "video.mp4", "lnd", "pick up the needle", Camera.load(clip / "camera.json"),
+                            target="auto")
+    pipeline.import_masks(folder, clip / "masks")
+    report = pipeline.run_instances(folder)
+    assert len(report["tracks"]) == 2 and report["chosen_by"] == "auto"
+    import cv2
+
+    kept = cv2.imread(str(folder / "masks" / "000000.png"), cv2.IMREAD_GRAYSCALE)
+    everything = cv2.imread(str(folder / "masks_all" / "000000.png"), cv2.IMREAD_GRAYSCALE)
+    assert 0 < (kept == 1).sum() < (everything == 1).sum()
+    with pytest.raises(ValueError, match="X,Y"):
+        pipeline.create_episode(tmp_path / "bad", clip / "video.mp4", "lnd", "t", target="the left one")
+    assert not (tmp_path / "bad").exists()

@@ -26,6 +26,8 @@ UPLOAD_FORM = {  # the body `receive_upload` parses, described for /docs and cli
                      "description": "what the surgeon does, e.g. 'pick up the needle'"},
             "camera": {"type": "string", "description": "camera.json (JSON text); left out: a 60 degree field of view"},
             "episodes": {"type": "string", "description": "JSON list of [start, end) frame ranges; default: all"},
+            "target": {"type": "string", "description": "several instruments in view: the one to fit, 'X,Y' on "
+                                                         "the first frame (pixels) or 'auto'; left out: one instrument"},
         }}}}},
 }
 

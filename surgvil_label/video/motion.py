@@ -190,7 +190,8 @@ def write_camera_motion(folder: str | Path, progress: Progress | None = None) ->
     else:
         raise ValueError(f"{folder}: no episode.json (or video.mp4); create the episode with `surgvil-label label`")
     camera = Camera.load(folder / "camera.json") if (folder / "camera.json").exists() else None
-    masks = folder / "masks" if (folder / "masks").is_dir() else None
+    # Every instrument is excluded, not just the fitted one (masks_all/ when a target was chosen).
+    masks = next((folder / m for m in ("masks_all", "masks") if (folder / m).is_dir()), None)
     frames = camera_motion(video, start, end, masks, progress, camera=camera)
     document = {
         "video": str(video), "start": start, "end": start + len(frames), "camera_given": camera is not None,

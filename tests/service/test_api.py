@@ -199,3 +199,13 @@ def test_healthz_says_which_dependency_is_down(client_for, tmp_path):
     response = client_for(settings).get("/healthz")
     assert response.status_code == 503
     assert response.json()["broker"].startswith("unreachable") and response.json()["database"] == "ok"
+
+
+def test_a_target_instrument_is_checked_and_kept_with_the_video(client, admin, small_video):
+    bad = upload(client, admin, small_video, target="the left one")
+    assert bad.status_code == 422 and bad.json()["detail"].startswith("target:")
+    assert upload(client, admin, small_video, target="1e300,4").status_code == 422
+    made = upload(client, admin, small_video, target=" 30.4, 20 ")
+    assert made.status_code == 201 and made.json()["target"] == "30,20"
+    folder = client.app.state.settings.data_dir / "episodes" / str(made.json()["episodes"][0]["id"])
+    assert json.loads((folder / "episode.json").read_text())["target"] == "30,20"

@@ -34,6 +34,9 @@ function showEpisode(e) {
   const q = e.quality || {};
   $("summary").textContent = `${e.filename} · ${e.instrument} · "${e.task}" · frames ${e.start}–${e.end}` +
     (q.frames ? ` · mean confidence ${Math.round(100 * q.mean_confidence)}% · ${q.low_confidence_frames} low-confidence frames` : "") +
+    (q.camera_moved_frames ? ` · camera moved in ${q.camera_moved_frames} frames` : "") +
+    (q.cuts && q.cuts.length ? ` · scene cuts at frames ${q.cuts.join(", ")}` : "") +
+    (q.instruments ? ` · ${q.instruments} instruments in view, fitting #${q.target}` : "") +
     (e.error ? ` · error: ${e.error}` : "");
 }
 

@@ -31,6 +31,8 @@ form.addEventListener("submit", (event) => {
     if (form.querySelector("input[name=camera-mode]:checked").value === "given") {
       data.append("camera", document.getElementById("camera").value);
     }
+    const target = document.getElementById("target").value.trim();
+    if (target) data.append("target", target);
     const episodes = ranges(document.getElementById("episodes").value);
     if (episodes) data.append("episodes", JSON.stringify(episodes));
   } catch (error) {
