@@ -10,6 +10,7 @@ Names under data/ come from hashes and ids only, never from what a client sent.
 
 from __future__ import annotations
 
+import fcntl
 import os
 import shutil
 import uuid
@@ -64,11 +65,21 @@ class Storage:
         return target
 
     def clear_partial_uploads(self) -> int:
-        """Deletes uploads left by a process that stopped mid-upload; returns how many."""
-        parts = list((self.root / "uploads").glob("*.part"))
-        for part in parts:
-            part.unlink(missing_ok=True)
-        return len(parts)
+        """Deletes uploads left by a process that stopped mid-upload; returns how many.
+
+        An upload in progress holds a lock on its part (api/uploads.py), so another API
+        process starting on the same data folder leaves it alone; a dead process's lock is gone.
+        """
+        cleared = 0
+        for part in (self.root / "uploads").glob("*.part"):
+            try:
+                with open(part, "rb") as f:
+                    fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    part.unlink()
+                    cleared += 1
+            except (BlockingIOError, FileNotFoundError):
+                continue
+        return cleared
 
     def writable(self) -> bool:
         probe = self.root / f".probe-{uuid.uuid4().hex}"

@@ -6,6 +6,7 @@ traffic); parsing `request.stream()` with python-multipart writes the file once.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
@@ -103,6 +104,8 @@ class _Sink:
             self.result.filename = options.get(b"filename", b"").decode("utf-8", "replace")
             self.result.path = self.destination
             self.file = open(self.destination, "wb")
+            # Held while the upload streams: a starting API deletes only parts nobody holds.
+            fcntl.flock(self.file, fcntl.LOCK_EX)
 
     def _part_data(self, data, start, end):
         if self.name != self.file_field:

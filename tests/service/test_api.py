@@ -209,3 +209,18 @@ def test_a_target_instrument_is_checked_and_kept_with_the_video(client, admin, s
     assert made.status_code == 201 and made.json()["target"] == "30,20"
     folder = client.app.state.settings.data_dir / "episodes" / str(made.json()["episodes"][0]["id"])
     assert json.loads((folder / "episode.json").read_text())["target"] == "30,20"
+
+
+def test_a_starting_api_deletes_dead_uploads_but_not_one_in_progress(settings):
+    import fcntl
+
+    from api.storage import Storage
+
+    storage = Storage(settings.data_dir)
+    dead, alive = storage.upload_path(), storage.upload_path()
+    dead.write_bytes(b"left by a killed process")
+    with open(alive, "wb") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)  # as receive_upload holds it
+        assert storage.clear_partial_uploads() == 1
+        assert not dead.exists() and alive.exists()
+    assert storage.clear_partial_uploads() == 1 and not alive.exists()
