@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import functools
 from collections.abc import Iterator
 from dataclasses import dataclass
 from fractions import Fraction
@@ -98,18 +97,26 @@ def probe_video(path: str | Path) -> VideoInfo:
     """Counts frames by decoding (container headers can lie) and reads size, fps, codec.
 
     Decoding a long video takes a while and every stage of an episode checks its video, so
-    the answer is kept per file (path, modification time and size).
+    the answer is kept per file: its inode, modification time and size, which survive a
+    rename (an upload is probed, then moved to its content address).
     """
     path = Path(path)
     try:
         stat = path.stat()
     except OSError as e:
         raise ValueError(f"{path.name}: not a readable video ({e.strerror})") from None
-    return _probe(str(path.resolve()), stat.st_mtime_ns, stat.st_size)
+    key = (stat.st_dev, stat.st_ino, stat.st_mtime_ns, stat.st_size)
+    if key not in _probed:
+        if len(_probed) >= 256:
+            _probed.pop(next(iter(_probed)))
+        _probed[key] = _probe(str(path.resolve()))
+    return _probed[key]
 
 
-@functools.lru_cache(maxsize=256)
-def _probe(path: str, mtime_ns: int, size: int) -> VideoInfo:
+_probed: dict[tuple, VideoInfo] = {}
+
+
+def _probe(path: str) -> VideoInfo:
     try:
         container = av.open(path)
     except av.error.FFmpegError as e:
