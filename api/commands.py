@@ -69,8 +69,7 @@ def _serve(args) -> int:
         if viewer is not None:
             viewer.stop()
         if worker is not None:
-            worker.terminate()
-            worker.wait(timeout=30)
+            _stop_worker(worker)
     return 0
 
 
@@ -91,6 +90,19 @@ def _start_viewer(settings: Settings):
 def _spawn_worker(settings: Settings) -> subprocess.Popen:
     env = {**os.environ, "SURGVIL_DATA_DIR": str(settings.data_dir)}
     return subprocess.Popen([sys.executable, "-m", "surgvil_label", "worker"], env=env, preexec_fn=_die_with_parent)
+
+
+def _stop_worker(worker: subprocess.Popen) -> None:
+    """A warm shutdown first; a stage still running after 30 s is stopped cold (stages are safe to repeat)."""
+    import signal
+
+    for sig, wait_s in ((signal.SIGTERM, 30), (signal.SIGQUIT, 10), (signal.SIGKILL, 10)):
+        worker.send_signal(sig)
+        try:
+            worker.wait(timeout=wait_s)
+            return
+        except subprocess.TimeoutExpired:
+            continue
 
 
 def _die_with_parent() -> None:

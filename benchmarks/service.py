@@ -71,12 +71,17 @@ class Service:
         return self
 
     def __exit__(self, *_) -> None:
-        self.stop_workers()
-        if self.api is not None:
-            _stop(self.api, signal.SIGINT, 60)  # uvicorn shuts down, then stops its embedded worker
-        if hasattr(self, "client"):
-            self.client.close()
-        shutil.rmtree(self.folder, ignore_errors=True)
+        try:
+            self.stop_workers()
+            if self.api is not None:
+                _stop(self.api, signal.SIGINT, 60)  # uvicorn shuts down, then stops its embedded worker
+        finally:  # even when a stop was interrupted: no process of ours outlives the benchmark
+            for process in [*self.workers, self.api]:
+                if process is not None:
+                    _kill_group(process)
+            if hasattr(self, "client"):
+                self.client.close()
+            shutil.rmtree(self.folder, ignore_errors=True)
 
     def start_workers(self, n: int, threads: int) -> None:
         """`n` worker processes with OMP_NUM_THREADS=`threads`; returns once each says it is ready."""
@@ -84,7 +89,7 @@ class Service:
         self.next_log += n
         for log in logs:
             self.workers.append(self._start(["worker"], log.name, OMP_NUM_THREADS=str(threads)))
-        for log, worker in zip(logs, self.workers):
+        for log, worker in zip(logs, self.workers[-n:]):
             wait_until(lambda log=log: _says_ready(log), 120, f"{log.stem} to be ready", worker)
 
     def stop_workers(self) -> None:
@@ -133,6 +138,11 @@ def _stop(process: subprocess.Popen, sig: int, timeout_s: float) -> None:
             process.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
             print(f"  ({process.args[1]} did not stop in {timeout_s} s; killed)")
+    _kill_group(process)
+
+
+def _kill_group(process: subprocess.Popen) -> None:
+    """SIGKILL to the process group it leads (it and its children, `start_new_session`), then reaps it."""
     try:
         os.killpg(process.pid, signal.SIGKILL)
     except ProcessLookupError:
