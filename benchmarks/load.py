@@ -4,7 +4,7 @@
                               [--workers 2] [--timeout 1500]
 
 `surgvil-label serve --no-worker` (SQLite, filesystem broker, no 3D view) runs on a free port
-of 127.0.0.1 in a fresh data folder under /tmp/svcbench. 1. `--uploads` 64x48 H.264 noise
+of 127.0.0.1 in a fresh data folder under the temporary folder (surgvil-bench/). 1. `--uploads` 64x48 H.264 noise
 clips of 12 frames, each its own seed (so each is stored), sent at once: latency, errors, the
 API's peak memory (VmHWM). 2. `--reads` GET /api/v1/episodes at once, the same figures.
 3. In a second fresh service, `--episodes` 2-frame episodes from two uploads, labeled by

@@ -4,7 +4,7 @@
                                  [--size 960x540] [--episodes 4] [--episode-frames 30] [--cores N]
 
 Each part runs `surgvil-label serve` (SQLite, filesystem broker) on a free port of 127.0.0.1
-in a fresh data folder under /tmp/svcbench: 1. the upload of an H.264 noise video (the API
+in a fresh data folder under the temporary folder (surgvil-bench/): 1. the upload of an H.264 noise video (the API
 decodes it to validate it) and the API process's memory; 2. the API's memory while a file
 that is not a video streams in (it should stay flat); 3. a synthetic clip from upload to
 labeled, per status; 4. short episodes labeled by 1, then 2 `surgvil-label worker`s beside
@@ -34,7 +34,7 @@ import numpy as np
 from surgvil_label.synth import SynthConfig, synthesize_episode
 from surgvil_label.video import open_video_writer, probe_video
 
-ROOT = Path("/tmp/svcbench")
+ROOT = Path(tempfile.gettempdir()) / "surgvil-bench"
 CLI = str(Path(sys.executable).with_name("surgvil-label"))
 QUICK = {"upload_mb": 20, "big_mb": 64, "clip_seconds": 2, "episodes": 2, "episode_frames": 10}
 MB = 1 << 20
