@@ -52,10 +52,7 @@ def get_episode(episode_id: Id, session: SessionDep, _: Reader):
 @router.get("/{episode_id}/poses")
 def get_poses(episode_id: Id, session: SessionDep, storage: StorageDep, _: Reader) -> Response:
     """The episode's poses.json (DESIGN.md, "Stage contracts")."""
-    path = storage.episode_dir(_episode(session, episode_id).id) / "poses.json"
-    if not path.exists():
-        raise HTTPException(404, f"episode {episode_id} has no poses yet; wait until it is labeled")
-    return FileResponse(path, media_type="application/json")
+    return _episode_json(session, storage, episode_id, "poses.json")
 
 
 @router.get("/{episode_id}/masks/{index}.png", response_class=FileResponse)
@@ -91,10 +88,7 @@ async def get_overlay_frame(episode_id: Id, index: FrameIndex, session: SessionD
 @router.get("/{episode_id}/needle")
 def get_needle(episode_id: Id, session: SessionDep, storage: StorageDep, _: Reader) -> Response:
     """needle.json: the first frame's needle centre (px) and tangent, or null with the reason."""
-    path = storage.episode_dir(_episode(session, episode_id).id) / "needle.json"
-    if not path.exists():
-        raise HTTPException(404, f"episode {episode_id} has no needle.json yet")
-    return FileResponse(path, media_type="application/json")
+    return _episode_json(session, storage, episode_id, "needle.json")
 
 
 @router.post("/{episode_id}/rerun", response_model=EpisodePublic, responses={409: {"description": "still running"}})
@@ -150,6 +144,13 @@ def _episode(session, episode_id: int) -> Episode:
     if episode is None:
         raise HTTPException(404, f"no episode {episode_id}")
     return episode
+
+
+def _episode_json(session, storage, episode_id: int, name: str) -> FileResponse:
+    path = storage.episode_dir(_episode(session, episode_id).id) / name
+    if not path.exists():
+        raise HTTPException(404, f"episode {episode_id} has no {name} yet; wait until it is labeled")
+    return FileResponse(path, media_type="application/json")
 
 
 def _jpeg(rgb, cache: bool) -> Response:

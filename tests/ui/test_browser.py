@@ -9,6 +9,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import httpx
@@ -17,7 +18,7 @@ import pytest
 from tests.service.conftest import wait_for
 
 pytestmark = [pytest.mark.browser, pytest.mark.services]
-SHOTS = Path(os.environ.get("SURGVIL_SCREENSHOTS", "/tmp/surgvil-screenshots"))
+SHOTS = Path(os.environ.get("SURGVIL_SCREENSHOTS", Path(tempfile.gettempdir()) / "surgvil-screenshots"))
 
 
 def _free_port() -> int:

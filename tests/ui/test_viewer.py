@@ -230,7 +230,6 @@ def test_review_in_chromium(viewer, decisions, browser, tmp_path):
     time.sleep(3.0)  # SwiftShader: let the meshes and the frame texture render
     shot = tmp_path / "viewer.png"
     browser.save_screenshot(str(shot))
-    shutil.copy(shot, "/tmp/viewer-shot.png")
 
     accept.click()
     wait_for(lambda: decisions, timeout=5.0, what="decide() after the click")
