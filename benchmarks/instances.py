@@ -1,11 +1,13 @@
 """Instance tracking of several instruments: identity switches per 1,000 frames.
 
     python benchmarks/instances.py [--episodes 3] [--frames 90] [--size 320x180] [--data synth|hand]
+                                   [--masks true|predicted]
 
 On `synth --tools 2` and `--tools 3` episodes (seeds 900000+) where the synthesizer has
 them (SynthConfig.tools), else on hand-drawn clips of 2-3 crossing, pivoting shafts that
 leave the view for up to 10 frames. Tracks the ground-truth tool masks (label 1), so the
-figures are the tracker's alone, not the segmenter's, and prints per episode and overall:
+figures are the tracker's alone, or with `--masks predicted` (synth only) the shipped
+segmenter's masks of the video, and prints per episode and overall:
 identity switches (CLEAR-MOT style) and their rate per 1,000 frames, the share of true
 instrument-frames matched at IoU >= 0.5, the mean IoU of matched instruments, the number
 of tracks made per true instrument, and the tracker's frames/s.
@@ -24,12 +26,18 @@ from scipy.optimize import linear_sum_assignment
 from surgvil_label.segment.instances import identity_switches, track_instances
 
 
-def synth_clip(folder: Path, tools: int, seed: int, frames: int, size) -> tuple[list, list]:
+def synth_clip(folder: Path, tools: int, seed: int, frames: int, size, predicted: bool = False) -> tuple[list, list]:
     """(tool masks (H, W) bool, true instance ids (H, W) uint8) per frame of a synthetic episode."""
     from surgvil_label.synth import SynthConfig, synthesize_episode
 
     synthesize_episode(folder, SynthConfig(tools=tools, seed=seed, frames=frames, width=size[0], height=size[1]))
-    labels = [cv2.imread(str(folder / "masks" / f"{i:06d}.png"), cv2.IMREAD_GRAYSCALE) for i in range(frames)]
+    masks = folder / "masks"
+    if predicted:
+        from surgvil_label.segment.infer import segment_video
+
+        masks = folder / "predicted"
+        segment_video(folder / "video.mp4", masks)
+    labels = [cv2.imread(str(masks / f"{i:06d}.png"), cv2.IMREAD_GRAYSCALE) for i in range(frames)]
     truth = [cv2.imread(str(folder / "instances" / f"{i:06d}.png"), cv2.IMREAD_GRAYSCALE) for i in range(frames)]
     return [l == 1 for l in labels], truth
 
@@ -82,20 +90,22 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=90)
     parser.add_argument("--size", default="320x180")
     parser.add_argument("--data", choices=("synth", "hand"), default=None, help="default: synth where available")
+    parser.add_argument("--masks", choices=("true", "predicted"), default="true")
     args = parser.parse_args()
     size = tuple(int(v) for v in args.size.split("x"))
     from surgvil_label.synth import SynthConfig
 
     data = args.data or ("synth" if "tools" in {f.name for f in dataclasses.fields(SynthConfig)} else "hand")
     print(f"data: {data} clips, {args.episodes} per tool count, {args.frames} frames at {args.size}; "
-          "tracking the true tool masks")
+          f"tracking the {args.masks} tool masks")
     for tools in (2, 3):
         switches = frames = 0
         rows = []
         for e in range(args.episodes):
             seed = 900000 + 100 * tools + e
             with tempfile.TemporaryDirectory() as tmp:
-                masks, truth = (synth_clip(Path(tmp) / "ep", tools, seed, args.frames, size) if data == "synth"
+                masks, truth = (synth_clip(Path(tmp) / "ep", tools, seed, args.frames, size, args.masks == "predicted")
+                                if data == "synth"
                                 else hand_clip(tools, seed, args.frames, size))
             started = time.perf_counter()
             pred = list(track_instances(masks))

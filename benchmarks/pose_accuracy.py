@@ -1,9 +1,16 @@
-"""Pose accuracy and speed of the fit on held-out synthetic episodes, ground-truth masks as input.
+"""Pose accuracy and speed of the fit on held-out synthetic episodes.
 
     python benchmarks/pose_accuracy.py [--episodes 2] [--frames 60] [--device cpu]
+                                       [--tools 1,2] [--masks true|predicted]
 
 Seeds 700000-700999 are held out: no development or calibration run uses them
-(calibration uses 900000-900999).
+(calibration uses 900000-900999). With `--tools 2` (or 3) the other instruments cross
+and occlude the primary one: the masks of every instrument go through the instances
+stage, with the target given as a click on the primary instrument in the first frame,
+as a user would, and the fit sees the target alone. The primary tool's motion does not
+depend on the number of tools (its own random stream), so `--tools 1,2` compares the
+same motions with and without company. `--masks predicted` segments the video with the
+shipped segmenter first instead of taking the ground-truth masks.
 """
 
 import argparse
@@ -12,8 +19,10 @@ import tempfile
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 
+from surgvil_label import pipeline
 from surgvil_label.pose.accuracy import pose_errors
 from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.episode import fit_video, load_camera
@@ -27,24 +36,65 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=2, help="per instrument")
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--tools", default="1", help="instruments in view, e.g. 1 or 1,2")
+    parser.add_argument("--masks", choices=("true", "predicted"), default="true")
     args = parser.parse_args()
+    tables = {}
+    for tools in (int(t) for t in args.tools.split(",")):
+        tables[tools] = run(tools, args)
+        report(tools, args, *tables[tools])
+    if len(tables) > 1:
+        base = min(tables)
+        for tools in sorted(tables)[1:]:
+            ratios = {k: np.median(np.concatenate(tables[tools][0][k])) / np.median(np.concatenate(tables[base][0][k]))
+                      for k in ("origin_m", "rotation_deg", "tip_m", "jaw_deg")}
+            print(f"\nmedians with {tools} tools / with {base}: "
+                  + ", ".join(f"{k.rsplit('_', 1)[0]} {v:.2f}x" for k, v in ratios.items()))
+
+
+def run(tools: int, args) -> tuple[dict, float, int]:
     errors, seconds, frames = {}, 0.0, 0
     with tempfile.TemporaryDirectory() as tmp:
         for instrument in ("lnd", "mcs"):
             for k in range(args.episodes):
                 seed = HELD_OUT_SEED + 100 * (instrument == "mcs") + k
-                episode = Path(tmp) / f"{instrument}-{seed}"
-                synthesize_episode(episode, SynthConfig(instrument=instrument, frames=args.frames, seed=seed))
+                episode = Path(tmp) / f"{instrument}-{seed}-{tools}"
+                synthesize_episode(episode, SynthConfig(instrument=instrument, frames=args.frames, seed=seed, tools=tools))
+                masks = episode / "masks"
+                if args.masks == "predicted":
+                    from surgvil_label.segment.infer import segment_video
+
+                    masks = episode / "predicted"
+                    segment_video(episode / "video.mp4", masks, device=args.device)
+                if tools > 1:
+                    masks = target_masks(episode, masks, instrument)
                 started = time.perf_counter()
-                poses = fit_video(episode / "video.mp4", instrument, load_camera(episode / "camera.json"),
-                                  episode / "masks", config=FitConfig(device=args.device))
+                poses = fit_video(episode / "video.mp4", instrument, load_camera(episode / "camera.json"), masks,
+                                  config=FitConfig(device=args.device))
                 seconds += time.perf_counter() - started
                 frames += len(poses["frames"])
                 for key, values in pose_errors(poses, json.loads((episode / "gt.json").read_text())).items():
                     errors.setdefault(key, []).append(values)
-                print(f"  {instrument} seed {seed}: {len(poses['frames'])} frames fitted", flush=True)
-    print(f"\n{frames} frames, 960x540, device {args.device}: {frames / seconds:.2f} frames/s "
-          f"({seconds / frames:.3f} s per frame, reading and fitting)")
+                print(f"  {instrument} seed {seed}, {tools} tools: {len(poses['frames'])} frames fitted", flush=True)
+    return errors, seconds, frames
+
+
+def target_masks(episode: Path, masks: Path, instrument: str) -> Path:
+    """The instances stage on `masks`, the target clicked where the primary instrument is widest in frame 0."""
+    primary = cv2.imread(str(episode / "instances" / "000000.png"), cv2.IMREAD_GRAYSCALE) == 1
+    inside = cv2.distanceTransform(primary.astype(np.uint8), cv2.DIST_L2, 5)
+    y, x = np.unravel_index(np.argmax(inside), inside.shape)
+    folder = episode / "label"
+    pipeline.create_episode(folder, episode / "video.mp4", instrument, "benchmark",
+                            load_camera(episode / "camera.json"), target=f"{x},{y}")
+    pipeline.import_masks(folder, masks)
+    pipeline.run_instances(folder)
+    return folder / "masks"
+
+
+def report(tools: int, args, errors: dict, seconds: float, frames: int) -> None:
+    print(f"\n{tools} tool(s), {args.masks} masks: {frames} frames, 960x540, device {args.device}: "
+          f"{frames / seconds:.2f} frames/s ({seconds / frames:.3f} s per frame, reading and fitting)")
     print(f"{'error':14s} {'median':>9s} {'p90':>9s}")
     for key, values in errors.items():
         v = np.concatenate(values)

@@ -5,9 +5,13 @@ video, which frames, which instrument, the task) and `camera.json`; each stage r
 the folder and adds its own files (DESIGN.md, "Stage contracts"), written atomically,
 so any stage can be run again alone and a failed stage leaves the earlier files intact:
 
-    segment -> masks/      instances -> instances/, masks/ of the target alone (with a target)
-    needle -> needle.json      fit -> poses.json (depth-calibrated)      actions -> actions.parquet
-    camera -> camera_motion.json      overlay -> overlay.mp4
+    segment -> masks/      camera -> camera_motion.json (motion and cuts)
+    instances -> instances/, masks/ of the target alone (with a target)      needle -> needle.json
+    fit -> poses.json (depth-calibrated, each shot fitted afresh)      actions -> actions.parquet
+    overlay -> overlay.mp4
+
+Scene cuts found by the camera stage split the episode into shots: instruments are
+tracked, and poses fitted, shot by shot; the exporter can split the dataset there too.
 
 Mask files count from the episode's first frame: masks/000000.png is frame `start`.
 """
@@ -24,7 +28,7 @@ from surgvil_label.files import staged_dir, write_json
 from surgvil_label.instruments import available_instruments
 from surgvil_label.video import Camera, probe_video
 
-STAGES = ("segment", "instances", "needle", "fit", "actions", "camera", "overlay")
+STAGES = ("segment", "camera", "instances", "needle", "fit", "actions", "overlay")
 StageProgress = Callable[[str, int, int], None]  # (stage, done, total)
 
 
@@ -122,19 +126,24 @@ def run_instances(folder: str | Path, progress: StageProgress | None = None) -> 
     The other instruments are then unexplained pixels for the fit, as occluders are.
     Without a target nothing changes: every tool pixel is the instrument.
     """
-    from surgvil_label.segment.instances import parse_target, write_instances
+    from surgvil_label.segment.instance_folder import write_instances
+    from surgvil_label.segment.instances import parse_target
 
     folder, episode = Path(folder), load_episode(folder)
     if episode.target is None:
         return None
-    return write_instances(folder, parse_target(episode.target), progress=_stage(progress, "instances"))
+    return write_instances(folder, parse_target(episode.target), progress=_stage(progress, "instances"),
+                           cuts=_cuts(folder))
 
 
 def run_camera_motion(folder: str | Path, progress: StageProgress | None = None) -> dict:
     """camera_motion.json: per frame whether the endoscope moved, and the cuts (tool pixels excluded)."""
+    from surgvil_label.segment.instance_folder import segmented_masks
     from surgvil_label.video.motion import write_camera_motion
 
-    return json.loads(write_camera_motion(folder, progress=_stage(progress, "camera")).read_text())
+    # Every instrument's pixels are excluded, not just the target's.
+    path = write_camera_motion(folder, progress=_stage(progress, "camera"), masks=segmented_masks(folder))
+    return json.loads(path.read_text())
 
 
 def run_needle(folder: str | Path, progress: StageProgress | None = None) -> dict:
@@ -160,9 +169,15 @@ def run_fit(folder: str | Path, progress: StageProgress | None = None, device: s
     folder, episode = Path(folder), load_episode(folder)
     document = fit_video(episode.video, episode.instrument, load_camera(folder / "camera.json"), folder / "masks",
                          start=episode.start, end=episode.end, config=FitConfig(device=device),
-                         calibrate_depth=calibrate_depth, progress=_stage(progress, "fit"))
+                         calibrate_depth=calibrate_depth, progress=_stage(progress, "fit"), cuts=_cuts(folder))
     write_poses(folder / "poses.json", document)
     return document
+
+
+def _cuts(folder: Path) -> list[int]:
+    """The scene cuts camera_motion.json found (frames from the episode's start); none before that stage ran."""
+    motion = folder / "camera_motion.json"
+    return json.loads(motion.read_text())["cuts"] if motion.exists() else []
 
 
 def run_actions(folder: str | Path, progress: StageProgress | None = None) -> Path:
@@ -230,11 +245,11 @@ def label(folder: str | Path, video: str | Path, instrument: str, task: str, cam
         run_segment(folder, progress, device)
     else:
         import_masks(folder, masks)
+    run_camera_motion(folder, progress)
     run_instances(folder, progress)
     run_needle(folder, progress)
     poses = run_fit(folder, progress, device, calibrate_depth)
     run_actions(folder, progress)
-    run_camera_motion(folder, progress)
     run_overlay(folder, progress, device)
     return poses
 

@@ -137,3 +137,21 @@ def test_with_a_target_only_that_instrument_is_left_for_the_fit(synth_episode, t
     with pytest.raises(ValueError, match="X,Y"):
         pipeline.create_episode(tmp_path / "bad", clip / "video.mp4", "lnd", "t", target="the left one")
     assert not (tmp_path / "bad").exists()
+
+
+def test_a_cut_splits_the_episode_into_shots_each_fitted_afresh(synth_episode, tmp_path):
+    clip = synth_episode(frames=12, width=480, height=270, cut_at=6, seed=41)
+    folder = tmp_path / "ep"
+    pipeline.label(folder, clip / "video.mp4", "lnd", "pick up the needle", Camera.load(clip / "camera.json"),
+                   masks=clip / "masks", target="auto")
+    assert json.loads((folder / "camera_motion.json").read_text())["cuts"] == [6]
+    shots = json.loads((folder / "instances.json").read_text())["shots"]
+    assert [(s["start"], s["end"]) for s in shots] == [(0, 6), (6, 12)]
+    poses = json.loads((folder / "poses.json").read_text())
+    assert poses["fit"]["cuts"] == [6]
+    gt = json.loads((clip / "gt.json").read_text())
+    # The tool jumps at the cut; tracked on from the first shot the second would start far off.
+    errors = pose_errors({**poses, "frames": poses["frames"][6:]}, {**gt, "frames": gt["frames"][6:]})
+    assert np.median(errors["origin_m"]) < 0.005
+    assert np.median([f["quality"]["iou"] for f in poses["frames"][6:]]) > 0.8
+    assert pipeline.quality_summary(folder)["cuts"] == [6]

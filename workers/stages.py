@@ -137,6 +137,7 @@ class _Reporter:
 
 def _segment(folder, progress, device) -> None:
     pipeline.run_segment(folder, progress, device)
+    pipeline.run_camera_motion(folder, progress)
     pipeline.run_instances(folder, progress)
     pipeline.run_needle(folder, progress)
 
@@ -147,7 +148,6 @@ def _fit(folder, progress, device) -> None:
 
 def _finish_stage(folder, progress, device) -> dict:
     pipeline.run_actions(folder, progress)
-    pipeline.run_camera_motion(folder, progress)
     pipeline.run_overlay(folder, progress, device)
     return pipeline.quality_summary(folder)
 

@@ -17,7 +17,7 @@ def _run(stage: str, episode_id: int, run_id: str) -> None:
 
 @app.task(name="surgvil.segment")
 def segment(episode_id: int, run_id: str) -> None:
-    """Tool and needle masks for the episode's frames, then the needle pose."""
+    """Tool and needle masks for the episode's frames, camera motion and cuts, the target instrument, the needle pose."""
     _run("segment", episode_id, run_id)
 
 

@@ -11,6 +11,7 @@ import numpy as np
 
 from surgvil_label.files import write_json
 from surgvil_label.instruments import load_instrument
+from surgvil_label.labels import OTHER_INSTRUMENT, TOOL_VALUES
 from surgvil_label.pose.calibration import DepthCalibration, load_depth_calibration
 from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.fit import EpisodeFit, Progress, fit_episode
@@ -49,8 +50,11 @@ def mask_files(masks: str | Path, start: int, end: int, size: tuple[int, int]) -
 
 def fit_video(video: str | Path, instrument_name: str, camera: Camera, masks: str | Path, *, start: int = 0,
               end: int | None = None, config: FitConfig = FitConfig(), calibrate_depth: bool = True,
-              progress: Progress | None = None) -> dict:
-    """Fits frames [start, end) of `video` and returns the `poses.json` document."""
+              progress: Progress | None = None, cuts: list[int] = ()) -> dict:
+    """Fits frames [start, end) of `video` and returns the `poses.json` document.
+
+    `cuts`: frames (counted from `start`) where a new shot begins; each shot is fitted afresh.
+    """
     instrument = load_instrument(instrument_name)
     info = probe_video(video)
     end = info.frames if end is None else end
@@ -60,17 +64,20 @@ def fit_video(video: str | Path, instrument_name: str, camera: Camera, masks: st
         raise ValueError(f"camera is {camera.width}x{camera.height} but {video} is {info.width}x{info.height}")
     files = mask_files(masks, start, end, (info.width, info.height))
     calibration = load_depth_calibration(instrument_name) if calibrate_depth else DepthCalibration()
-    fit = fit_episode(instrument, camera, _observations(video, files, camera, start, end), end - start, config, progress)
-    return poses_document(instrument_name, info.fps, camera, fit, calibration, config, calibrate_depth)
+    cuts = sorted(c for c in set(cuts) if 0 < c < end - start)
+    fit = fit_episode(instrument, camera, _observations(video, files, camera, start, end), end - start, config, progress,
+                      cuts)
+    document = poses_document(instrument_name, info.fps, camera, fit, calibration, config, calibrate_depth)
+    document["fit"]["cuts"] = cuts
+    return document
 
 
-def _observations(video, files, camera: Camera, start: int, end: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-    """(rgb, tool mask) per frame, undistorted when the camera has distortion."""
+def _observations(video, files, camera: Camera, start: int, end: int) -> Iterator[tuple[np.ndarray, ...]]:
+    """(rgb, tool mask, other instruments' mask) per frame, undistorted when the camera has distortion."""
     undistort = undistorter(camera)
     for rgb, path in zip(read_frames(video, start, end), files):
-        labels = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-        tool = (labels == 1) | (labels == 255)  # 255 is also accepted as tool
-        yield undistort(rgb), undistort(tool.astype(np.uint8), cv2.INTER_NEAREST) > 0
+        labels = undistort(cv2.imread(str(path), cv2.IMREAD_GRAYSCALE), cv2.INTER_NEAREST)
+        yield undistort(rgb), np.isin(labels, TOOL_VALUES), labels == OTHER_INSTRUMENT
 
 
 def poses_document(instrument: str, fps: float, camera: Camera, fit: EpisodeFit, calibration: DepthCalibration,

@@ -3,13 +3,14 @@
 The first frame with a visible tool is found from hypotheses (`initial.py`); from then on
 frames go in windows, each frame starting from the last fitted pose moved on at the last
 velocity, and the window's frames are optimised together. Frames whose tool is absent are
-skipped (their pose is held and flagged), so they never pull on their neighbours.
+skipped (their pose is held and flagged), so they never pull on their neighbours. A scene
+cut starts afresh: no window spans it and nothing is carried across it.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Collection, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,14 +37,25 @@ class EpisodeFit:
 
 
 def fit_episode(instrument: Instrument, camera: Camera, frames: Iterable[tuple[np.ndarray, np.ndarray]],
-                total: int, config: FitConfig = FitConfig(), progress: Progress | None = None) -> EpisodeFit:
-    """Fits every (rgb (H, W, 3) uint8, tool mask (H, W) bool) pair; `total` frames are expected."""
+                total: int, config: FitConfig = FitConfig(), progress: Progress | None = None,
+                cuts: Collection[int] = ()) -> EpisodeFit:
+    """Fits every (rgb (H, W, 3) uint8, tool mask (H, W) bool[, hidden (H, W) bool]); `total` frames are expected.
+
+    `hidden`: pixels of other instruments, which may cover the tool (ignored by the loss).
+
+    `cuts`: indices of frames that start a new shot (the tool's motion does not go on across them).
+    """
     started = time.perf_counter()
     tracker = _Tracker(instrument, camera, config)
     result = EpisodeFit()
     window: list[FrameViews] = []
-    for index, (rgb, tool) in enumerate(frames):
-        window.append(FrameViews(index, rgb, tool, config.frame_downscale))
+    for index, (rgb, tool, *hidden) in enumerate(frames):
+        if index in cuts:
+            if window:
+                result.frames += tracker.fit_window(window)
+                window = []
+            tracker.history = []  # the next frame with a tool is found from hypotheses again
+        window.append(FrameViews(index, rgb, tool, config.frame_downscale, *hidden))
         if len(window) == config.window:
             result.frames += tracker.fit_window(window)
             window = []
@@ -53,17 +65,30 @@ def fit_episode(instrument: Instrument, camera: Camera, frames: Iterable[tuple[n
         result.frames += tracker.fit_window(window)
     if progress:
         progress(len(result.frames), total)
-    result.frames = _fill_leading(result.frames)
+    result.frames = _fill_unfitted(result.frames, cuts)
     result.seconds = time.perf_counter() - started
     return result
 
 
-def _fill_leading(frames: list) -> list[FrameFit]:
-    """Frames before the tool first appears hold its first pose, flagged absent."""
+def _fill_unfitted(frames: list, cuts: Collection[int]) -> list[FrameFit]:
+    """Unfitted frames (no tool) hold the shot's previous fitted pose, or before the shot's first one
+    that one, flagged absent; a shot without any tool holds a neighbouring shot's pose."""
+    if all(f is None for f in frames):
+        raise ValueError("no frame shows the tool: check that the masks mark it with 1 (or 255)")
+    bounds = sorted({0, len(frames), *(c for c in cuts if 0 < c < len(frames))})
+    by_shot = [f for a, b in zip(bounds, bounds[1:]) for f in _held(frames[a:b], a)]
+    return _held(by_shot, 0)
+
+
+def _held(frames: list, offset: int) -> list:
     first = next((f for f in frames if f is not None), None)
     if first is None:
-        raise ValueError("no frame shows the tool: check that the masks mark it with 1 (or 255)")
-    return [f if f is not None else held_absent(first, i) for i, f in enumerate(frames)]
+        return list(frames)
+    out, last = [], first
+    for i, f in enumerate(frames):
+        last = f or last
+        out.append(f or held_absent(last, offset + i))
+    return out
 
 
 class _Tracker:

@@ -26,6 +26,8 @@ class Targets:
     crop_rgb: torch.Tensor  # (B, 3, S, S) observed colour in [0, 1]
     frame_K: torch.Tensor  # (3, 3) intrinsics of the downscaled whole frame
     frame_mask: torch.Tensor  # (B, h, w)
+    crop_weight: torch.Tensor  # (B, S, S) 0 where another instrument may hide the tool, else 1
+    frame_weight: torch.Tensor  # (B, h, w)
 
 
 @dataclass
@@ -74,8 +76,8 @@ def refine(instrument: Instrument, T0: torch.Tensor, joints0: torch.Tensor, targ
 
 def _solution(T, q, terms: dict, targets: Targets) -> Solution:
     with torch.no_grad():
-        iou = torch.minimum(_iou(terms["crop"].mask, targets.crop_mask), _iou(terms["frame"].mask, targets.frame_mask))
-        rendered = (terms["frame"].mask > 0.5).flatten(1).sum(1).clamp(min=1)
+        iou = torch.minimum(_iou(terms["crop_seen"], targets.crop_mask), _iou(terms["frame_seen"], targets.frame_mask))
+        rendered = (terms["frame_seen"] > 0.5).flatten(1).sum(1).clamp(min=1)
         coverage = (targets.frame_mask > 0.5).flatten(1).sum(1) / rendered
     return Solution(T, q, terms["loss"].detach(), terms["dice"].detach(), 1 - terms["ssim"].detach(), iou, coverage)
 
@@ -93,11 +95,12 @@ def loss_terms(instrument, T, q, targets: Targets, config: FitConfig, anchors) -
     crop = render(instrument, T, q, targets.crop_K, size, size, softness=config.softness, shade=config.ssim_weight > 0)
     h, w = targets.frame_mask.shape[-2:]
     frame = render(instrument, T, q, targets.frame_K, h, w, softness=config.softness, shade=False)
-    dice = dice_loss(crop.mask, targets.crop_mask) + dice_loss(frame.mask, targets.frame_mask)
+    crop_seen, frame_seen = crop.mask * targets.crop_weight, frame.mask * targets.frame_weight
+    dice = dice_loss(crop_seen, targets.crop_mask) + dice_loss(frame_seen, targets.frame_mask)
     loss = config.dice_weight * dice
     ssim = torch.zeros_like(dice)
     if config.ssim_weight > 0:
-        alpha = crop.mask[:, None]
+        alpha = crop_seen[:, None]
         composite = alpha * _match_colour(crop.image, alpha, targets.crop_rgb) + (1 - alpha) * targets.crop_rgb
         ssim = ssim_loss(composite, targets.crop_rgb)
         loss = loss + config.ssim_weight * ssim
@@ -106,7 +109,8 @@ def loss_terms(instrument, T, q, targets: Targets, config: FitConfig, anchors) -
         sequence = tool if anchors is None else torch.cat([anchors, tool])
         temporal = temporal_loss(sequence)[-len(T):]  # the change of motion arriving at each frame
         loss = loss + config.temporal_weight * torch.nn.functional.pad(temporal, (len(T) - len(temporal), 0))
-    return {"loss": loss, "dice": dice, "ssim": ssim, "crop": crop, "frame": frame}
+    return {"loss": loss, "dice": dice, "ssim": ssim, "crop": crop, "frame": frame, "crop_seen": crop_seen,
+            "frame_seen": frame_seen}
 
 
 def _match_colour(image: torch.Tensor, alpha: torch.Tensor, observed: torch.Tensor) -> torch.Tensor:

@@ -38,7 +38,7 @@ def crop_dice(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, targets:
         for i in range(0, len(T), CHUNK):
             crop = render(instrument, T[i : i + CHUNK], q[i : i + CHUNK], targets.crop_K[0], size, size,
                           softness=config.softness, shade=False)
-            scores.append(dice_loss(crop.mask, targets.crop_mask[:1].expand_as(crop.mask)))
+            scores.append(dice_loss(crop.mask * targets.crop_weight[:1], targets.crop_mask[:1].expand_as(crop.mask)))
     return torch.cat(scores)
 
 
@@ -87,6 +87,8 @@ def repeat_targets(targets: Targets, n: int) -> Targets:
         crop_mask=targets.crop_mask[:1].expand(n, *targets.crop_mask.shape[1:]),
         crop_rgb=targets.crop_rgb[:1].expand(n, *targets.crop_rgb.shape[1:]),
         frame_mask=targets.frame_mask[:1].expand(n, *targets.frame_mask.shape[1:]),
+        crop_weight=targets.crop_weight[:1].expand(n, *targets.crop_weight.shape[1:]),
+        frame_weight=targets.frame_weight[:1].expand(n, *targets.frame_weight.shape[1:]),
     )
 
 

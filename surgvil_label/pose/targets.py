@@ -11,14 +11,22 @@ from surgvil_label.video import Camera
 
 
 class FrameViews:
-    """One frame's observations: the tool mask and colours, and their whole-frame view."""
+    """One frame's observations: the tool mask and colours, and their whole-frame view.
 
-    def __init__(self, index: int, rgb: np.ndarray, tool: np.ndarray, downscale_factor: int):
+    `hidden` (H, W) bool marks pixels of other instruments, which may be in front of the
+    tool: the loss ignores them (weight 0), so an instrument crossing in front neither
+    pushes the fit off the pixels it covers nor counts as tool.
+    """
+
+    def __init__(self, index: int, rgb: np.ndarray, tool: np.ndarray, downscale_factor: int,
+                 hidden: np.ndarray | None = None):
         self.index, self.rgb, self.tool = index, rgb, tool
         self.tool_pixels = int(tool.sum())
+        self.visible = np.ones(tool.shape, np.float32) if hidden is None else (~hidden).astype(np.float32)
         h, w = tool.shape
         f = downscale_factor
         self.frame_mask = downscale(tool[: h // f * f, : w // f * f].astype(np.float32), f)
+        self.frame_weight = downscale(self.visible[: h // f * f, : w // f * f], f)
 
 
 def frame_intrinsics(camera: Camera, factor: int) -> np.ndarray:
@@ -40,6 +48,7 @@ def build_targets(views: list[FrameViews], T_camera_tool: np.ndarray, camera: Ca
     crop_K = crop_intrinsics(torch.as_tensor(camera.K), boxes, size, size)
     crop_mask = np.stack([w.sample(v.tool.astype(np.float32), size) for w, v in zip(windows, views)])
     crop_rgb = np.stack([w.sample(v.rgb, size) for w, v in zip(windows, views)]).astype(np.float32) / 255.0
+    crop_weight = np.stack([w.sample(v.visible, size) for w, v in zip(windows, views)])
 
     def tensor(a):
         return torch.as_tensor(np.ascontiguousarray(a), device=device, dtype=dtype)
@@ -50,4 +59,6 @@ def build_targets(views: list[FrameViews], T_camera_tool: np.ndarray, camera: Ca
         crop_rgb=tensor(crop_rgb.transpose(0, 3, 1, 2)),
         frame_K=tensor(frame_K),
         frame_mask=tensor(np.stack([v.frame_mask for v in views])),
+        crop_weight=tensor(crop_weight),
+        frame_weight=tensor(np.stack([v.frame_weight for v in views])),
     )

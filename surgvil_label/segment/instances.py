@@ -10,27 +10,21 @@ apart by where their shafts enter the view: each stretch of the image border a c
 crosses seeds one shaft. A track unseen for up to `memory_frames` frames is re-identified
 when a component reappears near its predicted region.
 
-Episode files (DESIGN.md, "Stage contracts"): `instances/000000.png` (8-bit track ids,
-0 = no instrument), `masks_all/` (the masks as segmented), `masks/` rewritten so that only
-the target instrument is tool (1); the others become background, i.e. unexplained pixels
-the fit treats as occluders. `instances.json` records the choice.
+A scene cut ends every track: the next shot's instruments get new ids. The episode
+folder's files are written by `instance_folder.py`.
 """
 
 from __future__ import annotations
 
-import shutil
-from collections.abc import Callable, Iterable, Iterator
-from dataclasses import asdict, dataclass, field
-from pathlib import Path
+from collections.abc import Collection, Iterable, Iterator
+from dataclasses import dataclass, field
 from typing import Literal
 
 import cv2
 import numpy as np
 
-from surgvil_label.files import staged_dir, write_json
 
 Target = tuple[int, int] | Literal["auto"]
-MARKER = ".instances.json"  # inside a rewritten masks/: its originals are in masks_all/
 _K3 = np.ones((3, 3), np.uint8)
 
 
@@ -48,6 +42,9 @@ class InstanceConfig:
     entry_inset_frac: float = 0.1  # entries are looked for this far inside the image border
     entry_depth_frac: float = 0.3  # a newly entering shaft's axis is fitted this deep into the image
     snap_px: int = 20  # a target point this close to an instrument selects it
+    # Tracking runs on masks at most this wide (larger ones are shrunk, the ids scaled back up):
+    # the px settings above hold at that size, and it is fast.
+    work_width: int = 320
 
     def __post_init__(self):
         if self.open_radius_px < 0 or not 0 <= self.min_area_frac < 1 or self.memory_frames < 0:
@@ -273,17 +270,28 @@ def _grow(labels: np.ndarray, tool: np.ndarray) -> np.ndarray:
     return labels
 
 
-def track_instances(tool_masks: Iterable[np.ndarray],
-                    config: InstanceConfig = InstanceConfig()) -> Iterator[np.ndarray]:
+def track_instances(tool_masks: Iterable[np.ndarray], config: InstanceConfig = InstanceConfig(),
+                    cuts: Collection[int] = ()) -> Iterator[np.ndarray]:
     """Track ids (H, W) uint8 per frame for tool masks (H, W) bool, in order.
 
     0 is no instrument; k >= 1 is track k, the same instrument in every frame it is seen
     (through crossings and disappearances of up to `config.memory_frames` frames). Ids
     count up in order of first appearance (in one frame, larger instruments first).
+    A frame in `cuts` starts a new shot: no track goes on into it.
     """
     tracker = _Tracker(config)
-    for tool in tool_masks:
-        yield tracker.step(np.asarray(tool, dtype=bool))
+    for i, tool in enumerate(tool_masks):
+        if i in cuts:
+            tracker.tracks = {}
+        tool = np.asarray(tool, dtype=bool)
+        h, w = tool.shape
+        if w <= config.work_width:
+            yield tracker.step(tool)
+            continue
+        size = (config.work_width, max(1, round(h * config.work_width / w)))
+        small = cv2.resize(tool.astype(np.float32), size, interpolation=cv2.INTER_AREA) >= 0.5
+        ids = cv2.resize(tracker.step(small), (w, h), interpolation=cv2.INTER_NEAREST)
+        yield _grow(np.where(tool, ids, 0).astype(np.uint8), tool)
 
 
 def parse_target(text: str) -> Target:
@@ -353,71 +361,3 @@ def identity_switches(pred: Iterable[np.ndarray], gt: Iterable[np.ndarray], min_
                 switches += a in last and last[a] != b
                 last[a] = b
     return switches
-
-
-def write_instances(folder: str | Path, target: Target = "auto", config: InstanceConfig = InstanceConfig(),
-                    progress: Callable[[int, int], None] | None = None) -> dict:
-    """Tracks the instruments of an episode folder's masks and keeps only the target as tool.
-
-    Writes `instances/` (ids per frame), `masks_all/` (the masks as segmented, once),
-    `masks/` (tool = the target only; needle kept) and `instances.json`, each folder
-    staged and renamed into place. Run again (another target), it starts from
-    `masks_all/`; after a new segmentation (masks/ without the marker) from `masks/`.
-    """
-    folder = Path(folder)
-    rewritten = (folder / "masks" / MARKER).exists() and (folder / "masks_all").is_dir()
-    source = folder / ("masks_all" if rewritten else "masks")
-    files = _mask_files(source)
-    tracks: dict[int, list[int]] = {}  # id -> frames seen
-    with staged_dir(folder / "instances", overwrite=True) as stage:
-        tools = (_tool(_read(f)) for f in files)
-        for i, ids in enumerate(track_instances(tools, config)):
-            cv2.imwrite(str(stage / f"{i:06d}.png"), ids)
-            for k in np.unique(ids[ids > 0]):
-                tracks.setdefault(int(k), []).append(i)
-            if progress:
-                progress(i + 1, 2 * len(files))
-        first = _read(stage / "000000.png")
-        chosen = choose_target(first, {k: len(v) for k, v in tracks.items()}, target, config.snap_px)
-    if not rewritten:
-        with staged_dir(folder / "masks_all", overwrite=True) as stage:
-            for f in files:
-                shutil.copyfile(f, stage / f.name)
-        source = folder / "masks_all"
-    document = {
-        "target": chosen, "chosen_by": "auto" if target == "auto" else "point",
-        "point": None if target == "auto" else [int(v) for v in target], "frames": len(files),
-        "tracks": [{"id": k, "frames_visible": len(v), "first": v[0], "last": v[-1]}
-                   for k, v in sorted(tracks.items())],
-        "identity_switches": None,  # known only against ground truth (benchmarks/instances.py)
-        "config": asdict(config),
-    }
-    with staged_dir(folder / "masks", overwrite=True) as stage:
-        for i, f in enumerate(_mask_files(source)):
-            labels, ids = _read(f), _read(folder / "instances" / f.name)
-            labels = np.where(_tool(labels), np.where(ids == chosen, 1, 0), labels).astype(np.uint8)
-            cv2.imwrite(str(stage / f.name), labels)
-            if progress:
-                progress(len(files) + i + 1, 2 * len(files))
-        write_json(stage / MARKER, {"target": chosen})
-    write_json(folder / "instances.json", document)
-    return document
-
-
-def _mask_files(masks: Path) -> list[Path]:
-    files = sorted(masks.glob("[0-9]*.png"))
-    if not files or [f.name for f in files] != [f"{i:06d}.png" for i in range(len(files))]:
-        raise ValueError(f"{masks}: expected masks 000000.png, 000001.png, ... (one per frame); "
-                         f"found {len(files)} numbered PNGs; run the segment stage first")
-    return files
-
-
-def _read(path: Path) -> np.ndarray:
-    labels = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if labels is None:
-        raise ValueError(f"{path}: unreadable mask; re-run the segment stage")
-    return labels
-
-
-def _tool(labels: np.ndarray) -> np.ndarray:
-    return (labels == 1) | (labels == 255)  # 255 is also accepted as tool (DESIGN.md)

@@ -46,6 +46,7 @@ import cv2
 import numpy as np
 
 from surgvil_label.files import write_json
+from surgvil_label.labels import OTHER_INSTRUMENT
 from surgvil_label.segment._arc_fit import fit_ellipse
 from surgvil_label.segment._needle_wire import Wire, find_wire
 
@@ -102,7 +103,7 @@ def needle_pose(mask: np.ndarray, *, arc_deg: float = ARC_DEG) -> NeedlePose:
     needle = mask == NEEDLE
     if not needle.any():
         return NeedlePose(reason="no needle pixels in the first frame")
-    hidden = np.isin(mask, TOOL_LABELS)
+    hidden = np.isin(mask, (*TOOL_LABELS, OTHER_INSTRUMENT))
     wire = find_wire(needle)
     if isinstance(wire, str):
         return NeedlePose(reason=wire)

@@ -138,8 +138,13 @@ def _jaw_waypoints(limits: tuple[float, float], knots: int, rng) -> np.ndarray:
 
 def _insert_waypoint(times, points, t, point, clearance: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
     """Adds the knot (t, point); interior knots closer than `clearance` s go, so the
-    reach into the forced point stays as smooth as the others."""
+    reach into the forced point stays as smooth as the others. An end knot that close
+    takes the point's place instead of dashing to it (a short clip's crossing comes early)."""
     keep = np.abs(times - t) >= clearance
+    for end in (0, -1):
+        if not keep[end]:
+            points = points.copy()
+            points[end] = point
     keep[0] = keep[-1] = True
     times, points = np.append(times[keep], t), np.vstack([points[keep], point])
     order = np.argsort(times, kind="stable")

@@ -174,12 +174,12 @@ def _rotation_deg(p0: np.ndarray, p1: np.ndarray, camera: Camera) -> float:
     return math.degrees(float(np.linalg.norm(cv2.Rodrigues(R)[0])))
 
 
-def write_camera_motion(folder: str | Path, progress: Progress | None = None) -> Path:
+def write_camera_motion(folder: str | Path, progress: Progress | None = None, masks: Path | None = None) -> Path:
     """Estimates the episode's camera motion and writes `camera_motion.json` into `folder`.
 
     The frame range comes from `episode.json` (video, start, end); without one, a
-    synthetic episode's `video.mp4` is taken whole. `camera.json` and `masks/` are used
-    where present.
+    synthetic episode's `video.mp4` is taken whole. `camera.json` is used where present,
+    and the label masks in `masks` (default: `masks/` where present) mark what is not background.
     """
     folder = Path(folder)
     if (folder / "episode.json").exists():
@@ -190,8 +190,8 @@ def write_camera_motion(folder: str | Path, progress: Progress | None = None) ->
     else:
         raise ValueError(f"{folder}: no episode.json (or video.mp4); create the episode with `surgvil-label label`")
     camera = Camera.load(folder / "camera.json") if (folder / "camera.json").exists() else None
-    # Every instrument is excluded, not just the fitted one (masks_all/ when a target was chosen).
-    masks = next((folder / m for m in ("masks_all", "masks") if (folder / m).is_dir()), None)
+    if masks is None and (folder / "masks").is_dir():
+        masks = folder / "masks"
     frames = camera_motion(video, start, end, masks, progress, camera=camera)
     document = {
         "video": str(video), "start": start, "end": start + len(frames), "camera_given": camera is not None,

@@ -60,3 +60,39 @@ def test_pose_errors_count_the_needle_driver_symmetry():
     half_turn = np.diag([-1.0, -1.0, 1.0])
     assert pose_errors(doc("lnd", half_turn), doc("lnd", np.eye(3)))["rotation_deg"].max() < 1e-6
     assert pose_errors(doc("mcs", half_turn), doc("mcs", np.eye(3)))["rotation_deg"].min() > 179
+
+
+def test_pixels_of_another_instrument_count_neither_for_nor_against_a_pose(synth_episode):
+    """A band of the tool hidden by another instrument: marked hidden, the true pose scores as if unhidden."""
+    import json
+
+    import cv2
+
+    from surgvil_label.instruments import load_instrument
+    from surgvil_label.pose.config import FitConfig
+    from surgvil_label.pose.optimize import loss_terms
+    from surgvil_label.pose.targets import FrameViews, build_targets, frame_intrinsics
+    from surgvil_label.video import Camera, read_frames
+
+    clip = synth_episode(frames=1, seed=3)
+    camera, config = Camera.load(clip / "camera.json"), FitConfig()
+    rgb = next(read_frames(clip / "video.mp4"))
+    tool = cv2.imread(str(clip / "masks" / "000000.png"), cv2.IMREAD_GRAYSCALE) == 1
+    truth = json.loads((clip / "gt.json").read_text())["frames"][0]
+    T = torch.tensor([truth["T_camera_shaft"]], dtype=torch.float32)
+    q = torch.tensor([[truth["joints"][n] for n in ("pitch", "yaw", "jaw")]], dtype=torch.float32)
+    band = np.zeros_like(tool)
+    ys, xs = np.nonzero(tool)
+    band[:, int(np.percentile(xs, 40)):int(np.percentile(xs, 60))] = True
+    instrument = load_instrument("lnd")
+
+    def dice(observed, hidden):
+        view = FrameViews(0, rgb, observed, config.frame_downscale, hidden)
+        tool_pose = instrument.tool_pose(T, q).numpy()
+        targets = build_targets([view], tool_pose, camera, frame_intrinsics(camera, config.frame_downscale),
+                                config.crop_size, "cpu")
+        return loss_terms(instrument, T, q, targets, config, None)["dice"].item()
+
+    whole, ignored, against = dice(tool, None), dice(tool & ~band, band), dice(tool & ~band, None)
+    assert abs(ignored - whole) < 0.01  # ignored: the true pose scores as if nothing hid it
+    assert against - whole > 0.04  # as background the hidden band would count against it

@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from surgvil_label.segment.instances import (MARKER, choose_target, identity_switches, parse_target, track_instances,
-                                             write_instances)
+from surgvil_label.segment.instance_folder import MARKER, write_instances
+from surgvil_label.segment.instances import choose_target, identity_switches, parse_target, track_instances
 
 H, W = 120, 160
 
@@ -192,3 +192,30 @@ def test_write_instances_refuses_a_point_off_the_instruments_and_changes_nothing
         write_instances(folder, (80, 5))
     assert [np.array_equal(a, b) for a, b in zip(read_all(folder / "masks"), original)] == [True] * 12
     assert not (folder / "masks_all").exists() and not (folder / "instances").exists()
+
+
+def cut_clip():
+    """Six frames of two crossing shafts, then a new shot: one long shaft that stays, one that leaves."""
+    first = crossing_clip(6)
+    second = [paint([shaft((60, 90), 200), shaft((100, 30), 330) if t < 2 else None]) for t in range(6)]
+    return first + second
+
+
+def test_a_cut_ends_every_track():
+    pred = list(track_instances((g > 0 for g in cut_clip()), cuts=[6]))
+    before = {int(k) for p in pred[:6] for k in np.unique(p[p > 0])}
+    after = {int(k) for p in pred[6:] for k in np.unique(p[p > 0])}
+    assert before == {1, 2} and after == {3, 4}
+
+
+def test_after_a_cut_the_target_is_the_instrument_the_new_shot_shows_longest(two_tool_episode):
+    folder, _ = two_tool_episode
+    gt = cut_clip()
+    for t, g in enumerate(gt):
+        cv2.imwrite(str(folder / "masks" / f"{t:06d}.png"), (g > 0).astype(np.uint8))
+    document = write_instances(folder, (135, 55), cuts=[6])
+    assert [(s["start"], s["end"], s["chosen_by"]) for s in document["shots"]] == [(0, 6, "point"), (6, 12, "auto")]
+    assert document["target"] == document["shots"][0]["target"] == 2
+    masks = read_all(folder / "masks")
+    assert all(iou(m == 1, g == 2) > 0.8 for m, g in zip(masks[:6], gt[:6]))
+    assert all(iou(m == 1, g == 1) > 0.8 for m, g in zip(masks[6:], gt[6:]))

@@ -1,0 +1,128 @@
+"""The instances stage's files in an episode folder (DESIGN.md, "Stage contracts").
+
+`instances/000000.png` (8-bit track ids, 0 = no instrument), `masks_all/` (the masks as
+segmented), `masks/` rewritten so that only the target instrument is tool (1); the others
+become `OTHER_INSTRUMENT` (3), pixels the fit ignores, as they may hide it. `instances.json`
+records the choice, shot by shot: the given target picks the instrument of the first shot;
+after a scene cut the instruments are new ones, and the target is the one the new shot
+shows longest.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Callable, Sequence
+from dataclasses import asdict
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from surgvil_label.files import staged_dir, write_json
+from surgvil_label.labels import OTHER_INSTRUMENT, TOOL, TOOL_VALUES
+from surgvil_label.segment.instances import InstanceConfig, Target, choose_target, track_instances
+
+MARKER = ".instances.json"  # inside a rewritten masks/: its originals are in masks_all/
+
+
+def segmented_masks(folder: str | Path) -> Path:
+    """The episode's masks with every instrument: masks_all/ once the instances stage rewrote masks/."""
+    folder = Path(folder)
+    rewritten = (folder / "masks" / MARKER).exists() and (folder / "masks_all").is_dir()
+    return folder / ("masks_all" if rewritten else "masks")
+
+
+def write_instances(folder: str | Path, target: Target = "auto", config: InstanceConfig = InstanceConfig(),
+                    progress: Callable[[int, int], None] | None = None, cuts: Sequence[int] = ()) -> dict:
+    """Tracks the instruments of an episode folder's masks and keeps only each shot's target as tool.
+
+    Writes `instances/` (ids per frame), `masks_all/` (the masks as segmented, once),
+    `masks/` (tool = the target only; needle kept) and `instances.json`, each folder
+    staged and renamed into place. Run again (another target), it starts from
+    `masks_all/`; after a new segmentation (masks/ without the marker) from `masks/`.
+    `cuts`: frames (from the episode's start) where a new shot begins.
+    """
+    folder = Path(folder)
+    source = segmented_masks(folder)
+    files = _mask_files(source)
+    bounds = sorted({0, len(files), *(c for c in cuts if 0 < c < len(files))})
+    seen: dict[int, list[int]] = {}  # id -> frames seen
+    with staged_dir(folder / "instances", overwrite=True) as stage:
+        tools = (_tool(_read(f)) for f in files)
+        for i, ids in enumerate(track_instances(tools, config, bounds[1:-1])):
+            cv2.imwrite(str(stage / f"{i:06d}.png"), ids)
+            for k in np.unique(ids[ids > 0]):
+                seen.setdefault(int(k), []).append(i)
+            if progress:
+                progress(i + 1, 2 * len(files))
+        shots = _shot_targets(stage, bounds, seen, target, config)
+    if source.name == "masks":
+        with staged_dir(folder / "masks_all", overwrite=True) as stage:
+            for f in files:
+                shutil.copyfile(f, stage / f.name)
+    document = _document(target, shots, seen, len(files), config)
+    _write_target_masks(folder, shots, progress)
+    write_json(folder / "instances.json", document)
+    return document
+
+
+def _shot_targets(instances: Path, bounds: list[int], seen: dict[int, list[int]], target: Target,
+                  config: InstanceConfig) -> list[dict]:
+    """Per shot {start, end, target, chosen_by}: the given target in the first shot, "auto" after a cut.
+
+    A later shot without any instrument has target None (no frame of it is tool).
+    """
+    shots = []
+    for n, (start, end) in enumerate(zip(bounds, bounds[1:])):
+        rule = target if n == 0 else "auto"
+        visible = {k: sum(start <= i < end for i in frames) for k, frames in seen.items()}
+        visible = {k: v for k, v in visible.items() if v}
+        chosen = None
+        if n == 0 or visible:
+            chosen = choose_target(_read(instances / f"{start:06d}.png"), visible, rule, config.snap_px)
+        shots.append({"start": start, "end": end, "target": chosen, "chosen_by": "auto" if rule == "auto" else "point"})
+    return shots
+
+
+def _document(target: Target, shots: list[dict], seen: dict[int, list[int]], frames: int,
+              config: InstanceConfig) -> dict:
+    return {
+        "target": shots[0]["target"], "chosen_by": shots[0]["chosen_by"],
+        "point": None if target == "auto" else [int(v) for v in target], "frames": frames,
+        "shots": shots,
+        "tracks": [{"id": k, "frames_visible": len(v), "first": v[0], "last": v[-1]} for k, v in sorted(seen.items())],
+        "identity_switches": None,  # known only against ground truth (benchmarks/instances.py)
+        "config": asdict(config),
+    }
+
+
+def _write_target_masks(folder: Path, shots: list[dict], progress) -> None:
+    files = _mask_files(folder / "masks_all")
+    with staged_dir(folder / "masks", overwrite=True) as stage:
+        for shot in shots:
+            for i in range(shot["start"], shot["end"]):
+                labels, ids = _read(files[i]), _read(folder / "instances" / files[i].name)
+                tool = np.where(ids == shot["target"], TOOL, OTHER_INSTRUMENT)
+                cv2.imwrite(str(stage / files[i].name), np.where(_tool(labels), tool, labels).astype(np.uint8))
+                if progress:
+                    progress(len(files) + i + 1, 2 * len(files))
+        write_json(stage / MARKER, {"targets": [s["target"] for s in shots]})
+
+
+def _mask_files(masks: Path) -> list[Path]:
+    files = sorted(masks.glob("[0-9]*.png"))
+    if not files or [f.name for f in files] != [f"{i:06d}.png" for i in range(len(files))]:
+        raise ValueError(f"{masks}: expected masks 000000.png, 000001.png, ... (one per frame); "
+                         f"found {len(files)} numbered PNGs; run the segment stage first")
+    return files
+
+
+def _read(path: Path) -> np.ndarray:
+    labels = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if labels is None:
+        raise ValueError(f"{path}: unreadable mask; re-run the segment stage")
+    return labels
+
+
+def _tool(labels: np.ndarray) -> np.ndarray:
+    return np.isin(labels, TOOL_VALUES)
