@@ -12,10 +12,12 @@ from api.models import AuditEvent, Role, Token, utcnow
 
 PREFIX = "svl_"
 
-# What each role may do besides reading; admin may do everything.
+# What each role may do besides reading; admin may do everything. Relabelling (a rerun, with or
+# without a new target) is the uploader's and the reviewer's: the reviewer is who sees the wrong
+# instrument fitted.
 ALLOWED = {
-    Role.uploader: {"read", "upload"},
-    Role.reviewer: {"read", "review"},
+    Role.uploader: {"read", "upload", "relabel"},
+    Role.reviewer: {"read", "review", "relabel"},
     Role.consumer: {"read", "export"},
 }
 

@@ -101,5 +101,6 @@ def require(action: str):
 Reader = Annotated[Token, Depends(require("read"))]
 Uploader = Annotated[Token, Depends(require("upload"))]
 Reviewer = Annotated[Token, Depends(require("review"))]
+Relabeler = Annotated[Token, Depends(require("relabel"))]
 Exporter = Annotated[Token, Depends(require("export"))]
 Admin = Annotated[Token, Depends(require("admin"))]

@@ -90,6 +90,7 @@ class Episode(Base):
     progress_total: Mapped[int] = mapped_column(default=0)
     error: Mapped[str | None] = mapped_column(Text)
     quality: Mapped[dict | None]
+    target: Mapped[str | None] = mapped_column(String(32))  # the video's at first; changed by a rerun with a target
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
     updated_at: Mapped[dt.datetime] = mapped_column(default=utcnow, onupdate=utcnow)
 
@@ -126,6 +127,8 @@ class Export(Base):
     id: Mapped[int] = mapped_column(primary_key=True)
     name: Mapped[str] = mapped_column(String(128))
     format: Mapped[str] = mapped_column(String(16))
+    # split | drop | keep: what the export does with episodes whose endoscope moved or that hold a cut
+    camera_motion: Mapped[str] = mapped_column(String(8), default="split", server_default="split")
     status: Mapped[str] = mapped_column(String(16), default="queued")  # queued | building | built | failed
     episode_ids: Mapped[list]
     progress_done: Mapped[int] = mapped_column(default=0)
@@ -157,7 +160,7 @@ class AuditEvent(Base):
     id: Mapped[int] = mapped_column(primary_key=True)
     at: Mapped[dt.datetime] = mapped_column(default=utcnow, index=True)
     actor: Mapped[str] = mapped_column(String(128))
-    action: Mapped[str] = mapped_column(String(32))  # upload, status, review, rerun, delete, token
+    action: Mapped[str] = mapped_column(String(32))  # upload, status, review, rerun, target, delete, token
     video_id: Mapped[int | None] = mapped_column(index=True)
     episode_id: Mapped[int | None] = mapped_column(index=True)
     detail: Mapped[dict] = mapped_column(default=dict)

@@ -26,6 +26,8 @@ class EpisodePublic(BaseModel):
     progress: Progress
     error: str | None
     quality: dict | None
+    target: str | None = Field(description='the instrument fitted: "X,Y" on the first frame (pixels) or "auto"; '
+                                           "null: one instrument in view")
     created_at: dt.datetime
     updated_at: dt.datetime
 
@@ -73,6 +75,12 @@ class EpisodesCreate(BaseModel):
     episodes: list[tuple[DbInt, DbInt]] = Field(min_length=1, max_length=10000, description="[start, end) frame ranges")
 
 
+class RerunCreate(BaseModel):
+    target: str | None = Field(None, max_length=64, description='the instrument to fit from now on: "X,Y" on the '
+                               'first frame (pixels, x right, y down) or "auto"; null: none (one instrument); '
+                               "left out: unchanged")
+
+
 class ReviewCreate(BaseModel):
     decision: Literal["accept", "reject"]
     reason: str | None = Field(None, max_length=2000, description="required to reject")
@@ -99,6 +107,9 @@ class ExportCreate(BaseModel):
     episode_ids: list[DbInt] | None = Field(None, min_length=1, max_length=100000)
     filter: ExportFilter = Field(default_factory=ExportFilter)
     name: str | None = Field(None, max_length=128)
+    camera_motion: Literal["split", "drop", "keep"] = Field(
+        "split", description="episodes whose endoscope moved or that hold a cut: split = each still stretch becomes "
+                             "its own dataset episode; drop = left out; keep = exported whole")
 
 
 class ExportPublic(BaseModel):
@@ -107,6 +118,7 @@ class ExportPublic(BaseModel):
     id: int
     name: str
     format: str
+    camera_motion: str
     status: str
     episode_ids: list[int]
     progress: Progress

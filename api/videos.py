@@ -13,6 +13,7 @@ from sqlalchemy.orm import Session
 
 from api.models import AuditEvent, Episode, Video
 from api.storage import Storage
+from api.targets import normalise_target
 from api.uploads import ReceivedUpload
 from surgvil_label.instruments import available_instruments
 from surgvil_label.pipeline import plan_episode, write_episode
@@ -44,18 +45,7 @@ def parse_form(fields: dict[str, str]) -> UploadForm:
             raise ValueError(f"camera: not the camera.json of DESIGN.md ({e}); "
                              'give {"width","height","fx","fy","cx","cy","dist"} or leave it out') from None
     ranges = parse_ranges(fields["episodes"]) if fields.get("episodes", "").strip() else None
-    target = fields.get("target", "").strip() or None
-    if target is not None:
-        from surgvil_label.segment.instances import parse_target
-
-        try:
-            point = parse_target(target)
-        except ValueError as e:
-            raise ValueError(f"target: {e}") from None
-        if point != "auto" and not all(0 <= v < 100_000 for v in point):
-            raise ValueError(f"target: {target!r} is not a pixel of the first frame")
-        target = point if point == "auto" else f"{point[0]},{point[1]}"
-    return UploadForm(instrument, task, camera, ranges, target)
+    return UploadForm(instrument, task, camera, ranges, normalise_target(fields.get("target")))
 
 
 def parse_ranges(text: str) -> list[tuple[int, int]]:
@@ -80,6 +70,7 @@ def register_video(session: Session, storage: Storage, received: ReceivedUpload,
         info = probe_video(received.path)
         ranges = form.ranges or [(0, info.frames)]
         camera = form.camera or Camera.from_fov(info.width, info.height)
+        normalise_target(form.target, (info.width, info.height))  # a pixel of this video's frames
         for start, end in ranges:  # the same checks the pipeline makes, before anything is stored
             plan_episode(received.path, form.instrument, form.task, camera, start, end, form.target)
     except ValueError as e:  # say the client's file name, not where the server keeps it
@@ -105,7 +96,7 @@ def add_episodes(session: Session, storage: Storage, video: Video, ranges: list[
     camera = Camera.from_dict(video.camera)
     planned = [plan_episode(storage.video(video.path), video.instrument, video.task, camera, s, e, video.target)[0]
                for s, e in ranges]
-    episodes = [Episode(video=video, start=p.start, end=p.end) for p in planned]
+    episodes = [Episode(video=video, start=p.start, end=p.end, target=video.target) for p in planned]
     session.add_all(episodes)
     session.flush()
     for episode, plan in zip(episodes, planned):

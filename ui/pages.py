@@ -15,7 +15,7 @@ from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
 
-from api.auth import find_token
+from api.auth import allows, find_token
 from api.deps import CSRF_COOKIE, SESSION_COOKIE, SessionDep
 from api.models import Episode, Token
 
@@ -90,7 +90,8 @@ def upload_page(request: Request, token: PageToken):
 def review_page(episode_id: int, request: Request, session: SessionDep, token: PageToken):
     if session.get(Episode, episode_id) is None:
         raise HTTPException(404, f"no episode {episode_id}")
-    return templates.TemplateResponse(request, "review.html", {**_context(request, token), "episode_id": episode_id})
+    return templates.TemplateResponse(request, "review.html", {**_context(request, token), "episode_id": episode_id,
+                                                               "may_relabel": allows(token.role, "relabel")})
 
 
 def _context(request: Request, token: Token) -> dict:

@@ -22,13 +22,14 @@ def build_export(settings: Settings, export_id: int) -> None:
     storage = Storage(settings.data_dir)
     with session_scope(settings.database) as session:
         export = session.get(Export, export_id)
-        episode_ids, format = list(export.episode_ids), export.format
+        episode_ids, format, camera_motion = list(export.episode_ids), export.format, export.camera_motion
     folder = storage.export_dir(export_id)
     try:
-        from surgvil_label.export import export_dataset
+        from surgvil_label.export import ExportConfig, export_dataset
 
         manifest = export_dataset([storage.episode_dir(i) for i in episode_ids], folder / "dataset", format,
-                                  overwrite=True, progress=_Progress(settings, export_id))
+                                  config=ExportConfig(camera_motion=camera_motion), overwrite=True,
+                                  progress=_Progress(settings, export_id))
         with atomic_path(folder / "dataset.tar") as tmp, tarfile.open(tmp, "w") as tar:
             tar.add(folder / "dataset", arcname="dataset")
     except Exception as e:  # the export fails with the reason; the episodes are untouched

@@ -5,19 +5,19 @@ from __future__ import annotations
 from typing import Annotated, Literal
 from urllib.parse import urlsplit
 
-
 import cv2
 from fastapi import APIRouter, HTTPException, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse
 from sqlalchemy import case, func, select
 
-from api.deps import MAX_ID, FrameIndex, Id, Page, PageSize, Reader, Reviewer, SessionDep, StorageDep, Uploader
+from api.deps import MAX_ID, FrameIndex, Id, Page, PageSize, Reader, Relabeler, Reviewer, SessionDep, StorageDep
 from api.lifecycle import Conflict, review
 from api.models import REVIEWABLE, AuditEvent, Episode, Status, Video
-from api.queueing import queue_episodes
-from api.schemas import EpisodePublic, EpisodesPublic, EventPublic, ReviewCreate
+from api.queueing import queue_episodes, send_runs
+from api.schemas import EpisodePublic, EpisodesPublic, EventPublic, RerunCreate, ReviewCreate
 from api.serialize import episode_public
+from api.targets import retarget
 from surgvil_label.video import read_frame
 
 router = APIRouter(prefix="/episodes", tags=["episodes"])
@@ -91,13 +91,21 @@ def get_needle(episode_id: Id, session: SessionDep, storage: StorageDep, _: Read
     return _episode_json(session, storage, episode_id, "needle.json")
 
 
-@router.post("/{episode_id}/rerun", response_model=EpisodePublic, responses={409: {"description": "still running"}})
-def rerun_episode(episode_id: Id, request: Request, session: SessionDep, token: Uploader):
+@router.post("/{episode_id}/rerun", response_model=EpisodePublic,
+             responses={409: {"description": "still running"}, 422: {"description": "not a pixel of the first frame"}})
+def rerun_episode(episode_id: Id, request: Request, session: SessionDep, storage: StorageDep, token: Relabeler,
+                  body: RerunCreate | None = None):
+    """Labels the episode again; a body's `target` first becomes the instrument to fit (episode.json too)."""
     episode = _episode(session, episode_id)
     try:
-        queue_episodes(request.app.state.celery, session, [episode], token.name)
+        if body is not None and "target" in body.model_fields_set:
+            send_runs(request.app.state.celery, retarget(session, storage, episode, body.target, token.name))
+        else:
+            queue_episodes(request.app.state.celery, session, [episode], token.name)
     except Conflict as e:
         raise HTTPException(409, str(e)) from None
+    except ValueError as e:
+        raise HTTPException(422, str(e)) from None
     return episode_public(episode)
 
 

@@ -30,11 +30,12 @@ def create_export(body: ExportCreate, request: Request, session: SessionDep, tok
     except ValueError as e:
         raise HTTPException(422, str(e)) from None
     export = Export(name=body.name or f"{body.format}-{len(episodes)}-episodes", format=body.format,
-                    episode_ids=[e.id for e in episodes], created_by=token.name)
+                    camera_motion=body.camera_motion, episode_ids=[e.id for e in episodes], created_by=token.name)
     session.add(export)
     session.flush()
-    session.add(AuditEvent(actor=token.name, action="export", detail={"export": export.id, "format": body.format,
-                                                                      "episodes": export.episode_ids}))
+    session.add(AuditEvent(actor=token.name, action="export", detail={
+        "export": export.id, "format": body.format, "camera_motion": body.camera_motion,
+        "episodes": export.episode_ids}))
     session.commit()
     try:
         send_export(request.app.state.celery, export.id)

@@ -1,26 +1,29 @@
 """The labelled episodes an export reads, checked before anything is written.
 
 An episode folder (DESIGN.md "Stage contracts") gives the task and frame range
-(`episode.json`), the intrinsics (`camera.json`), the fitted poses (`poses.json`) and,
-where a needle was seen, its first-frame centre and tangent (`needle.json`).
+(`episode.json`), the intrinsics (`camera.json`), the fitted poses (`poses.json`),
+where a needle was seen its first-frame centre and tangent (`needle.json`), and where the
+camera stage ran the frames the endoscope moved or a shot began (`camera_motion.json`;
+an episode without one, labelled before that stage existed, counts as still).
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from surgvil_label.actions import EpisodeActions, episode_actions, load_track
+from surgvil_label.actions import EpisodeActions, PoseTrack, episode_actions, load_track
+from surgvil_label.export.stretches import corrupted_frames
 
 NEEDLE_NAMES = ("center_x_px", "center_y_px", "tangent_x", "tangent_y", "seen")
 
 
 @dataclass(frozen=True)
 class SourceEpisode:
-    """One episode folder, its labels computed for the export's speed factor."""
+    """One episode folder (or a part of it), its labels computed for the export's speed factor."""
 
     folder: Path
     task: str
@@ -31,6 +34,10 @@ class SourceEpisode:
     camera: dict
     labels: EpisodeActions
     needle: np.ndarray | None  # (5,) NEEDLE_NAMES, first frame, pixels of the undistorted image
+    poses: PoseTrack  # one pose per video frame of [start, end), before resampling
+    corrupted: tuple[int, ...] = ()  # frames i (from `start`) whose transition from i-1 spans camera motion or a cut
+    part: int = 0  # which still stretch of the folder's episode this is, of `parts`
+    parts: int = 1
 
     @property
     def frames(self) -> int:
@@ -55,7 +62,22 @@ def load_source(folder: str | Path, speed: float) -> SourceEpisode:
     if not video.exists():
         raise ValueError(f"{folder}: its video {video} is missing; put it back or label the episode again")
     return SourceEpisode(folder, episode["task"], episode["instrument"], video, episode["start"], episode["end"],
-                         camera, episode_actions(track, speed), _needle(folder / "needle.json"))
+                         camera, episode_actions(track, speed), _needle(folder / "needle.json"), track,
+                         _corrupted(folder, episode))
+
+
+def source_part(source: SourceEpisode, start: int, end: int, speed: float, part: int, parts: int) -> SourceEpisode:
+    """Frames [start, end) of `source` (counted from its first frame) as an episode of their own.
+
+    The poses are cut first and then resampled, so no output frame is interpolated across
+    the cut. The needle was located on the episode's first frame: a part that starts
+    later, after the camera moved, has none.
+    """
+    p = source.poses
+    poses = PoseTrack(p.fps, p.position[start:end], p.quat_wxyz[start:end], p.jaw[start:end],
+                      p.confidence[start:end], p.source_index[start:end] - start)
+    return replace(source, start=source.start + start, end=source.start + end, labels=episode_actions(poses, speed),
+                   needle=source.needle if start == 0 else None, poses=poses, corrupted=(), part=part, parts=parts)
 
 
 def load_sources(folders: list[str | Path], speed: float) -> list[SourceEpisode]:
@@ -90,6 +112,21 @@ def _json(path: Path, fix: str) -> dict:
         return json.loads(path.read_text())
     except ValueError as e:
         raise ValueError(f"{path}: unreadable ({e}); {fix}") from None
+
+
+def _corrupted(folder: Path, episode: dict) -> tuple[int, ...]:
+    """camera_motion.json's moved frames and cuts (frame 0 aside); none without the file."""
+    path, fix = folder / "camera_motion.json", "label the episode again (`surgvil-label label --overwrite`)"
+    if not path.exists():
+        return ()
+    motion = _json(path, fix)
+    if "start" in motion and (motion["start"], motion.get("end")) != (episode["start"], episode["end"]):
+        raise ValueError(f"{path}: covers video frames {motion['start']}-{motion.get('end')} but the episode is "
+                         f"{episode['start']}-{episode['end']}; {fix}")
+    try:
+        return tuple(corrupted_frames(motion, episode["end"] - episode["start"]))
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"{path}: {e}; {fix}") from None
 
 
 def _needle(path: Path) -> np.ndarray | None:

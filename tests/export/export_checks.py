@@ -36,3 +36,12 @@ def video_frames(path):
 
     with av.open(str(path)) as container:
         return [f.to_ndarray(format="rgb24") for f in container.decode(container.streams.video[0])]
+
+
+def stretch_labels(folder, start, end, speed=1.2):
+    """The labels frames [start, end) of an episode should export, from that slice of poses.json alone."""
+    from surgvil_label.actions import episode_actions, track_from_poses
+
+    document = json.loads((folder / "poses.json").read_text())
+    frames = [{**f, "index": f["index"] - start} for f in document["frames"][start:end]]
+    return episode_actions(track_from_poses({**document, "frames": frames}), speed)

@@ -19,7 +19,9 @@ def test_the_manifest_lists_episodes_config_version_and_every_files_checksum(gt_
     assert calls[-1] == (13, 13) and len(calls) == 13
     assert manifest["total_frames"] == 13 and manifest["episodes"][0]["frames"] == 13
     assert manifest["episodes"][0]["task"] == "hand over the needle"
-    assert manifest["config"] == {"speed": 1.0, "crf": 20} and manifest["software"]["name"] == "surgvil-label"
+    assert manifest["config"] == {"speed": 1.0, "crf": 20, "camera_motion": "split", "min_frames": 10}
+    assert manifest["software"]["name"] == "surgvil-label"
+    assert (manifest["episodes"][0]["part"], manifest["episodes"][0]["parts"]) == (0, 1)
     files = {str(p.relative_to(tmp_path / "ds")) for p in (tmp_path / "ds").rglob("*") if p.is_file()}
     assert set(manifest["files"]) == files - {"manifest.json"}
     for name, entry in manifest["files"].items():
@@ -63,6 +65,8 @@ def test_every_episode_is_checked_before_anything_is_written(gt_episode, tmp_pat
     (["--format", "lerobot"], "no poses.json; run `surgvil-label label` on this episode first"),
     (["--format", "gr00t", "--speed", "0"], "speed factor must be within"),
     (["--format", "tfrecord"], "invalid choice: 'tfrecord'"),
+    (["--format", "lerobot", "--camera-motion", "zigzag"], "invalid choice: 'zigzag'"),
+    (["--format", "lerobot", "--min-frames", "1"], "min_frames must be a whole number of source frames"),
 ])
 def test_export_cli_errors_are_one_line_with_what_to_do(gt_episode, tmp_path, capsys, args, message):
     unlabeled = tmp_path / "ep"
@@ -83,7 +87,7 @@ def test_export_cli_refuses_a_used_folder_and_writes_with_a_progress_bar(gt_epis
     assert (used / "notes.txt").read_text() == "keep"
     assert main(["export", str(gt_episode), "--format", "gr00t", "--out", str(tmp_path / "ds")]) == 0
     out, err = capsys.readouterr()
-    assert "1 episodes, 11 frames (gr00t, speed x1.2)" in out and "export gr00t: 11/11 frames" in err
+    assert "1 episodes, 11 frames (gr00t, speed x1.2, camera motion: split)" in out and "export gr00t: 11/11 frames" in err
     assert (tmp_path / "ds/meta/modality.json").exists()
 
 

@@ -18,7 +18,7 @@ import pytest
 
 from surgvil_label.actions import episode_actions, load_track
 from surgvil_label.export import export_dataset
-from export_checks import assert_same_pose, on_grid, source_states, video_frames
+from export_checks import assert_same_pose, on_grid, source_states, stretch_labels, video_frames
 
 ROOT = Path(__file__).resolve().parents[2]
 VIDEO = "observation.images.endoscope"
@@ -34,11 +34,8 @@ def lerobot_python():
     return result.stdout.strip().splitlines()[-1]
 
 
-@pytest.fixture(scope="module")
-def read_back(lerobot_python, labeled_episode, gt_episode, tmp_path_factory):
-    """(dataset folder, what lerobot returned: {key: array}, its summary)."""
-    root = tmp_path_factory.mktemp("lerobot") / "dataset"
-    export_dataset([labeled_episode, gt_episode], root, "lerobot")
+def read_with_lerobot(lerobot_python, root):
+    """What lerobot returned for the dataset at `root`: ({key: array}, its summary)."""
     out = root.parent / "read.npz"
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_HOME": str(root.parent / "hf"), "OMP_NUM_THREADS": "1"}
     result = subprocess.run([lerobot_python, str(Path(__file__).with_name("read_with_lerobot.py")), str(root),
@@ -46,7 +43,15 @@ def read_back(lerobot_python, labeled_episode, gt_episode, tmp_path_factory):
     assert result.returncode == 0, result.stderr[-4000:]
     print(result.stdout, file=sys.stderr)
     read = dict(np.load(out))
-    return root, read, json.loads(str(read.pop("summary")))
+    return read, json.loads(str(read.pop("summary")))
+
+
+@pytest.fixture(scope="module")
+def read_back(lerobot_python, labeled_episode, gt_episode, tmp_path_factory):
+    """(dataset folder, what lerobot returned: {key: array}, its summary)."""
+    root = tmp_path_factory.mktemp("lerobot") / "dataset"
+    export_dataset([labeled_episode, gt_episode], root, "lerobot")
+    return root, *read_with_lerobot(lerobot_python, root)
 
 
 def test_lerobot_reads_the_episodes_frames_fps_and_tasks(read_back, labeled_episode, gt_episode):
@@ -109,3 +114,25 @@ def test_lerobot_lengths_agree_across_metadata_parquet_and_video(read_back, labe
     source = video_frames(json.loads((labeled_episode / "episode.json").read_text())["video"])
     picks = episode_actions(load_track(labeled_episode), 1.2).track.source_index
     assert np.abs(decoded[:10] - np.stack([source[i] for i in picks]).astype(int)).mean() < 4.0
+
+
+def test_lerobot_reads_a_split_export_one_episode_per_still_stretch(lerobot_python, moving_episode, tmp_path):
+    """moving_episode turns before frames 12-21 and cuts at 28: two still stretches, 0-12 and 28-40."""
+    root = tmp_path / "dataset"
+    manifest = export_dataset([moving_episode], root, "lerobot")
+    read, summary = read_with_lerobot(lerobot_python, root)
+    assert [(e["start"], e["end"]) for e in manifest["episodes"]] == [(0, 12), (28, 40)]
+    assert summary["num_episodes"] == 2 and summary["len"] == summary["num_frames"] == 20
+    assert np.array_equal(read["episode_index"], [0] * 10 + [1] * 10)
+    assert np.allclose(read["timestamp"], np.concatenate([np.arange(10), np.arange(10)]) / 30.0, atol=1e-6)
+    assert read[VIDEO].shape == (20, 3, 270, 480)
+    for i, e in enumerate(manifest["episodes"]):
+        labels = stretch_labels(moving_episode, e["start"], e["end"])
+        rows = read["episode_index"] == i
+        assert np.allclose(read["observation.state"][rows], labels.state, atol=1e-6)
+        assert np.allclose(read["action"][rows], labels.action, atol=1e-6)
+    source = video_frames(json.loads((moving_episode / "episode.json").read_text())["video"])
+    picks = [e["start"] + i for e in manifest["episodes"]
+             for i in stretch_labels(moving_episode, e["start"], e["end"]).track.source_index]
+    decoded = read[VIDEO].transpose(0, 2, 3, 1).astype(int)
+    assert np.abs(decoded - np.stack([source[i] for i in picks]).astype(int)).mean() < 4.0

@@ -46,6 +46,7 @@ BAD_UPLOADS = [
     ({"episodes": "[[0, 40]]"}, "outside the video"),
     ({"episodes": "[[5, 5]]"}, "outside the video"),
     ({"episodes": "zero"}, "episodes"),
+    ({"target": "64,10"}, "not a pixel of the 64x48 first frame"),
 ]
 
 
@@ -209,6 +210,65 @@ def test_a_target_instrument_is_checked_and_kept_with_the_video(client, admin, s
     assert made.status_code == 201 and made.json()["target"] == "30,20"
     folder = client.app.state.settings.data_dir / "episodes" / str(made.json()["episodes"][0]["id"])
     assert json.loads((folder / "episode.json").read_text())["target"] == "30,20"
+    assert made.json()["episodes"][0]["target"] == "30,20"  # the episode takes the video's
+
+
+def _set_status(client, episode_id: int, status: str) -> None:
+    with session_scope(client.app.state.settings.database) as session:
+        session.get(Episode, episode_id).status = status
+
+
+def _episode_state(client, episode_id: int) -> tuple:
+    """The episode's row target and status, its episode.json bytes and its audit trail."""
+    folder = client.app.state.settings.data_dir / "episodes" / str(episode_id)
+    with session_scope(client.app.state.settings.database) as session:
+        episode = session.get(Episode, episode_id)
+        events = session.scalars(select(AuditEvent.action).where(AuditEvent.episode_id == episode_id)).all()
+        return episode.target, episode.status, (folder / "episode.json").read_bytes(), events
+
+
+def test_a_rerun_with_a_target_changes_the_episode_its_folder_and_the_trail(client, admin, token_for, small_video):
+    episode_id = upload(client, admin, small_video, target="30,20").json()["episodes"][0]["id"]
+    folder = client.app.state.settings.data_dir / "episodes" / str(episode_id)
+    url = f"/api/v1/episodes/{episode_id}/rerun"
+    for target, expected, headers in [("10.4, 5", "10,5", token_for("reviewer")), ("AUTO", "auto", admin),
+                                      (None, None, token_for("uploader"))]:
+        _set_status(client, episode_id, "labeled")
+        response = client.post(url, headers=headers, json={"target": target})
+        assert response.status_code == 200, response.text
+        assert (response.json()["target"], response.json()["status"]) == (expected, "queued")
+        assert _episode_state(client, episode_id)[:2] == (expected, "queued")
+        assert json.loads((folder / "episode.json").read_text())["target"] == expected
+        events = client.get(f"/api/v1/episodes/{episode_id}/events", headers=admin).json()
+        change, queued = events[-2:]
+        assert change["action"] == "target" and change["detail"]["to"] == expected
+        assert queued["detail"]["to"] == "queued"
+    trail = [e["detail"] for e in events if e["action"] == "target"]
+    assert [(d["from"], d["to"]) for d in trail] == [("30,20", "10,5"), ("10,5", "auto"), ("auto", None)]
+    assert events[-4]["actor"] == "test admin"
+    _set_status(client, episode_id, "failed")
+    assert client.post(url, headers=admin).json()["target"] is None  # no body: rerun as it is
+    assert client.post(url, headers=token_for("consumer"), json={"target": "1,1"}).status_code == 403
+
+
+@pytest.mark.parametrize("target, message", [("64,10", "not a pixel of the 64x48 first frame"), ("-1,3", "not a pixel"),
+                                             ("the left one", "target:"), (5, "string")])
+def test_a_rerun_with_a_bad_target_changes_nothing(client, admin, small_video, target, message):
+    episode_id = upload(client, admin, small_video).json()["episodes"][0]["id"]
+    _set_status(client, episode_id, "failed")
+    before = _episode_state(client, episode_id)
+    response = client.post(f"/api/v1/episodes/{episode_id}/rerun", headers=admin, json={"target": target})
+    assert response.status_code == 422 and message in str(response.json()["detail"])
+    assert _episode_state(client, episode_id) == before
+
+
+def test_a_rerun_with_a_target_while_running_changes_nothing(client, admin, small_video):
+    episode_id = upload(client, admin, small_video, target="3,4").json()["episodes"][0]["id"]
+    before = _episode_state(client, episode_id)
+    assert before[:2] == ("3,4", "queued")
+    response = client.post(f"/api/v1/episodes/{episode_id}/rerun", headers=admin, json={"target": "10,5"})
+    assert response.status_code == 409 and "wait for it to finish" in response.json()["detail"]
+    assert _episode_state(client, episode_id) == before
 
 
 def test_a_starting_api_deletes_dead_uploads_but_not_one_in_progress(settings):

@@ -75,3 +75,14 @@ def test_the_3d_view_answers_503_when_it_is_not_running(client_for, tmp_path, sm
     episode = upload(client, headers, small_video).json()["episodes"][0]["id"]
     response = client.post(f"/api/v1/episodes/{episode}/view3d", headers=headers)
     assert response.status_code == 503 and "SURGVIL_VIEWER_PORT" in response.json()["detail"]
+
+
+def test_the_review_page_offers_choosing_the_instrument_to_the_roles_that_may_relabel(client_for, tmp_path,
+                                                                                   small_video):
+    settings = make_settings(tmp_path / "data")
+    client = client_for(settings)
+    episode = upload(client, {"Authorization": f"Bearer {_token(settings, 'admin')}"}, small_video).json()
+    for role, offered in [("reviewer", True), ("uploader", True), ("admin", True), ("consumer", False)]:
+        _login(client, _token(settings, role))
+        page = client.get(f"/episodes/{episode['episodes'][0]['id']}")
+        assert page.status_code == 200 and ('id="choose-target"' in page.text) is offered, role

@@ -40,3 +40,33 @@ function element(tag, attributes = {}, ...children) {
   for (const child of children) node.append(child);
   return node;
 }
+
+// Where a click fell on an image or canvas, as a pixel [x, y] (integers, x right, y down) of the
+// width x height picture it shows, whatever size it is displayed at.
+function pixelAt(event, node, width, height) {
+  const rect = node.getBoundingClientRect();
+  const x = Math.floor(((event.clientX - rect.left) * width) / rect.width);
+  const y = Math.floor(((event.clientY - rect.top) * height) / rect.height);
+  return [Math.min(width - 1, Math.max(0, x)), Math.min(height - 1, Math.max(0, y))];
+}
+
+// A target "X,Y" as [x, y]; null for "auto", nothing, or text that is not a point.
+function targetPoint(text) {
+  const match = (text || "").trim().match(/^(\d+(?:\.\d*)?)\s*,\s*(\d+(?:\.\d*)?)$/);
+  return match ? [Number(match[1]), Number(match[2])] : null;
+}
+
+// A ring and cross of radius r around (x, y), in the canvas' own pixels, readable on any frame.
+function drawMarker(g, x, y, r) {
+  for (const [color, width] of [["#000", r / 3 + 2], ["#f08c00", r / 3]]) {
+    g.strokeStyle = color;
+    g.lineWidth = width;
+    g.beginPath();
+    g.arc(x, y, r, 0, 2 * Math.PI);
+    g.moveTo(x - 2 * r, y);
+    g.lineTo(x + 2 * r, y);
+    g.moveTo(x, y - 2 * r);
+    g.lineTo(x, y + 2 * r);
+    g.stroke();
+  }
+}

@@ -4,7 +4,8 @@
 const root = document.getElementById("review");
 const episodeId = Number(root.dataset.episode);
 const $ = (id) => document.getElementById(id);
-const state = { index: 0, frames: [], fps: 30, playing: null, flagged: [], series: null, needle: null };
+const state = { index: 0, frames: [], fps: 30, playing: null, flagged: [], series: null, needle: null, poll: null,
+                choosing: false, choice: null };
 
 async function load() {
   const episode = await api(`/episodes/${episodeId}`);
@@ -13,7 +14,9 @@ async function load() {
     $("frame").src = `/api/v1/episodes/${episodeId}/frames/0.jpg`;
     $("slider").max = String(episode.end - episode.start - 1);
     state.frames = new Array(episode.end - episode.start).fill(null);
-    setTimeout(load, 3000);  // not labelled yet: show the raw frames and look again
+    state.series = null;  // after a rerun the earlier overlay is out of date
+    clearTimeout(state.poll);
+    state.poll = setTimeout(load, 3000);  // not labelled yet: show the raw frames and look again
     return;
   }
   const poses = await api(`/episodes/${episodeId}/poses`);
@@ -38,6 +41,8 @@ function showEpisode(e) {
     (q.cuts && q.cuts.length ? ` · scene cuts at frames ${q.cuts.join(", ")}` : "") +
     (q.instruments ? ` · ${q.instruments} instruments in view, fitting #${q.target}` : "") +
     (e.error ? ` · error: ${e.error}` : "");
+  $("target").textContent = e.target === "auto" ? "auto: the instrument visible longest"
+    : e.target ? `the instrument at ${e.target} (x,y px) on the first frame` : "none given: one instrument in view";
 }
 
 function seriesOf(frames) {
@@ -57,7 +62,7 @@ function seriesOf(frames) {
 
 function seek(index) {
   const n = state.frames.length;
-  if (!n) return;
+  if (!n || state.choosing) return;
   state.index = Math.min(n - 1, Math.max(0, index));
   const kind = $("raw").checked || !state.series ? "frames" : "overlay";
   $("frame").src = `/api/v1/episodes/${episodeId}/${kind}/${state.index}.jpg`;
@@ -108,6 +113,55 @@ function showNeedle() {
   g.moveTo(cx - 30 * tx, cy - 30 * ty);
   g.lineTo(cx + 30 * tx, cy + 30 * ty);
   g.stroke();
+}
+
+// "Choose the instrument": a click on the first (raw) frame, confirmed, labels the episode again with it.
+function chooseTarget() {
+  if (state.playing) togglePlay();
+  choosing(true);
+  $("frame").src = `/api/v1/episodes/${episodeId}/frames/0.jpg`;
+}
+
+function choosing(on) {
+  Object.assign(state, { choosing: on, choice: null });
+  $("choose").hidden = !on;
+  $("choose-target").hidden = on;
+  $("target-confirm").disabled = true;
+  document.querySelector(".viewer").classList.toggle("choosing", on);
+  $("choose-hint").textContent = "Click the instrument to fit on the first frame.";
+  drawChoice();
+}
+
+function pick(event) {
+  if (!state.choosing || !$("frame").naturalWidth) return;
+  const image = $("frame");
+  state.choice = pixelAt(event, image, image.naturalWidth, image.naturalHeight);
+  $("choose-hint").textContent = `The instrument at ${state.choice.join(",")} (x,y px); confirm or click again.`;
+  $("target-confirm").disabled = false;
+  drawChoice();
+}
+
+function drawChoice() {
+  const canvas = $("target-mark"), image = $("frame");
+  canvas.width = image.clientWidth;
+  canvas.height = image.clientHeight;
+  const g = canvas.getContext("2d");
+  g.clearRect(0, 0, canvas.width, canvas.height);
+  if (!state.choice || !image.naturalWidth) return;
+  const scale = image.clientWidth / image.naturalWidth;
+  drawMarker(g, (state.choice[0] + 0.5) * scale, (state.choice[1] + 0.5) * scale, 8);
+}
+
+async function confirmTarget() {
+  const target = state.choice.join(",");
+  try {
+    showEpisode(await api(`/episodes/${episodeId}/rerun`, { method: "POST", json: { target } }));
+    say(`Labelling again, fitting the instrument at ${target}.`, false);
+    choosing(false);
+    load();
+  } catch (error) {
+    say(error.message, true);
+  }
 }
 
 function togglePlay() {
@@ -174,7 +228,13 @@ $("accept").onclick = () => decide("accept");
 $("reject").onclick = () => decide("reject");
 $("next-episode").onclick = nextEpisode;
 $("open-3d").onclick = open3d;
-$("frame").onload = showNeedle;
+$("frame").onload = () => { showNeedle(); drawChoice(); };
+$("frame").onclick = pick;
+if ($("choose-target")) {
+  $("choose-target").onclick = chooseTarget;
+  $("target-confirm").onclick = confirmTarget;
+  $("target-cancel").onclick = () => { choosing(false); seek(state.index); };
+}
 document.addEventListener("keydown", (event) => {
   if (["INPUT", "TEXTAREA", "SELECT"].includes(event.target.tagName)) return;
   const actions = { ArrowLeft: () => seek(state.index - 1), ArrowRight: () => seek(state.index + 1), " ": togglePlay,
