@@ -9,8 +9,9 @@ and occlude the primary one: the masks of every instrument go through the instan
 stage, with the target given as a click on the primary instrument in the first frame,
 as a user would, and the fit sees the target alone. The primary tool's motion does not
 depend on the number of tools (its own random stream), so `--tools 1,2` compares the
-same motions with and without company. `--masks predicted` segments the video with the
-shipped segmenter first instead of taking the ground-truth masks.
+same motions with and without company; `--instances true` takes the generator's own
+instance masks instead (the fit's figure with a perfect tracker). `--masks predicted`
+segments the video with the shipped segmenter first instead of taking the ground-truth masks.
 """
 
 import argparse
@@ -23,6 +24,7 @@ import cv2
 import numpy as np
 
 from surgvil_label import pipeline
+from surgvil_label.labels import OTHER_INSTRUMENT, TOOL
 from surgvil_label.pose.accuracy import pose_errors
 from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.episode import fit_video, load_camera
@@ -38,6 +40,8 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--tools", default="1", help="instruments in view, e.g. 1 or 1,2")
     parser.add_argument("--masks", choices=("true", "predicted"), default="true")
+    parser.add_argument("--instances", choices=("tracked", "true"), default="tracked",
+                        help="with several tools: the instances stage's split, or the generator's")
     args = parser.parse_args()
     tables = {}
     for tools in (int(t) for t in args.tools.split(",")):
@@ -67,7 +71,8 @@ def run(tools: int, args) -> tuple[dict, float, int]:
                     masks = episode / "predicted"
                     segment_video(episode / "video.mp4", masks, device=args.device)
                 if tools > 1:
-                    masks = target_masks(episode, masks, instrument)
+                    masks = (true_target_masks(episode) if args.instances == "true"
+                             else target_masks(episode, masks, instrument))
                 started = time.perf_counter()
                 poses = fit_video(episode / "video.mp4", instrument, load_camera(episode / "camera.json"), masks,
                                   config=FitConfig(device=args.device))
@@ -92,8 +97,21 @@ def target_masks(episode: Path, masks: Path, instrument: str) -> Path:
     return folder / "masks"
 
 
+def true_target_masks(episode: Path) -> Path:
+    """masks/ as the instances stage would write them with a perfect tracker: the primary tool 1, the others 3."""
+    out = episode / "true-target"
+    out.mkdir()
+    for path in sorted((episode / "masks").glob("*.png")):
+        labels = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        ids = cv2.imread(str(episode / "instances" / path.name), cv2.IMREAD_GRAYSCALE)
+        labels = np.where(ids == 1, TOOL, np.where(ids > 1, OTHER_INSTRUMENT, labels)).astype(np.uint8)
+        cv2.imwrite(str(out / path.name), labels)
+    return out
+
+
 def report(tools: int, args, errors: dict, seconds: float, frames: int) -> None:
-    print(f"\n{tools} tool(s), {args.masks} masks: {frames} frames, 960x540, device {args.device}: "
+    split = f", {args.instances} instances" if tools > 1 else ""
+    print(f"\n{tools} tool(s), {args.masks} masks{split}: {frames} frames, 960x540, device {args.device}: "
           f"{frames / seconds:.2f} frames/s ({seconds / frames:.3f} s per frame, reading and fitting)")
     print(f"{'error':14s} {'median':>9s} {'p90':>9s}")
     for key, values in errors.items():
