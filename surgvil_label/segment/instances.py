@@ -4,8 +4,10 @@ The segmenter labels every instrument "tool" (1). Here each frame's tool pixels 
 instances (connected components of the slightly opened mask, specks dropped) that are
 tracked through the episode by overlap with where each track was last seen, shifted by its
 motion. Crossing instruments merge into one component; its pixels are split between the
-tracks that overlap it, each pixel going to the track whose predicted region and shaft
-axis are nearest. Instruments already touching when first seen (no history) are told
+tracks that overlap it: each track's shaft is measured in the frame itself, from where it
+enters the view inward as long as its edges run on unbroken, and keeps those pixels; the
+rest (jaws, crossings) go to the track whose predicted region and shaft axis are nearest.
+Instruments already touching when first seen (no history) are told
 apart by where their shafts enter the view: each stretch of the image border a component
 crosses seeds one shaft. A track unseen for up to `memory_frames` frames is re-identified
 when a component reappears near its predicted region.
@@ -23,6 +25,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
+from surgvil_label.segment._shaft_entries import _new_entries, _shafts
 
 Target = tuple[int, int] | Literal["auto"]
 _K3 = np.ones((3, 3), np.uint8)
@@ -41,6 +44,7 @@ class InstanceConfig:
     entry_min_frac: float = 0.03  # a shaft meets the border along at least this fraction of the image's short side
     entry_inset_frac: float = 0.1  # entries are looked for this far inside the image border
     entry_depth_frac: float = 0.3  # a newly entering shaft's axis is fitted this deep into the image
+    band_edge_frac: float = 0.3  # a shaft ends where an edge jumps this fraction of its half-width
     snap_px: int = 20  # a target point this close to an instrument selects it
     # Tracking runs on masks at most this wide (larger ones are shrunk, the ids scaled back up):
     # the px settings above hold at that size, and it is fast.
@@ -77,13 +81,24 @@ class _Tracker:
         active = [k for k, tr in self.tracks.items() if tr.last_seen == t - 1]
         parts: dict[int, np.ndarray] = {}
         unclaimed = []
-        for comp in _components(tool, c):
-            linked = [k for k in active if _linked(comp, preds[k], c.link_fraction)]
+        comps = _components(tool, c)
+        links = [[k for k in active if _linked(comp, preds[k], c.link_fraction)] for comp in comps]
+        # A track goes on in one component only, the one holding most of it: where its last
+        # part (a split gone wrong) falls apart in two, the rest is another instrument.
+        for k in active:
+            holders = [i for i, linked in enumerate(links) if k in linked]
+            if len(holders) > 1:
+                keep = max(holders, key=lambda i: np.count_nonzero(comps[i] & preds[k]))
+                for i in holders:
+                    if i != keep:
+                        links[i].remove(k)
+        for comp, linked in zip(comps, links):
             seeds = _new_entries(comp, [preds[k] for k in linked], c)
             if len(linked) + len(seeds) < 2:
                 (unclaimed.append(comp) if not linked else _add(parts, linked[0], comp))
                 continue
-            split = _split(comp, [(preds[k], None) for k in linked] + seeds, c)
+            shafts = _shafts(comp, [preds[k] for k in linked], c)
+            split = _split(comp, [(preds[k], None) for k in linked] + seeds, c, shafts)
             for k, part in zip(linked, split):
                 _add(parts, k, part)
             unclaimed += [part for part in split[len(linked):] if part.any()]
@@ -146,57 +161,8 @@ def _linked(comp: np.ndarray, pred: np.ndarray, fraction: float) -> bool:
     return inter > 0 and (inter >= fraction * np.count_nonzero(pred) or inter >= 0.5 * np.count_nonzero(comp))
 
 
-def _border_runs(comp: np.ndarray, min_px: int, inset: int) -> list[np.ndarray]:
-    """Where a component crosses a loop `inset` px inside the image border: runs of at least
-    `min_px` pixels, each (N, 2) x, y, following the loop round (so a run may turn a corner).
-
-    Inside, not on, the border: the view's edge is often dark (vignetting) or hidden by
-    tissue, so a shaft from outside the view first shows a little way in.
-    """
-    h, w = comp.shape
-    comp = comp[inset:h - inset, inset:w - inset]
-    h, w = comp.shape
-    xs = np.r_[np.arange(w), np.full(h - 1, w - 1), np.arange(w - 2, -1, -1), np.zeros(h - 2, int)]
-    ys = np.r_[np.zeros(w, int), np.arange(1, h), np.full(w - 1, h - 1), np.arange(h - 2, 0, -1)]
-    on = comp[ys, xs]
-    if on.all() or not on.any():
-        return [np.stack([xs, ys], 1) + inset] if on.all() else []
-    start = int(np.argmin(on))  # begin off the component, so no run wraps past the end
-    xs, ys, on = np.roll(xs, -start), np.roll(ys, -start), np.roll(on, -start)
-    edges = np.flatnonzero(np.diff(np.r_[0, on.astype(np.int8), 0]))
-    return [np.stack([xs[a:b], ys[a:b]], 1) + inset for a, b in zip(edges[::2], edges[1::2]) if b - a >= min_px]
-
-
-def _new_entries(comp: np.ndarray, preds: list[np.ndarray], config: InstanceConfig) -> list[tuple]:
-    """Shafts entering a component at the border where no linked track enters: (region, border point) each.
-
-    Instruments reach into an endoscope's view from outside it, so each stretch of border a
-    component crosses is one shaft. The region is the component within `entry_depth_frac`
-    of that stretch (nearer it than any other stretch); it seeds a shaft axis.
-    """
-    h, w = comp.shape
-    runs = _border_runs(comp, max(3, int(config.entry_min_frac * min(h, w))), int(config.entry_inset_frac * min(h, w)))
-    if len(runs) < 2 and not preds:
-        return []
-    distances = []
-    for run in runs:
-        mask = np.ones(comp.shape, np.uint8)
-        mask[run[:, 1], run[:, 0]] = 0
-        distances.append(cv2.distanceTransform(mask, cv2.DIST_L2, 3))
-    nearest = np.argmin(distances, axis=0) if distances else None
-    # A track's entry slides along the border as it moves: known within a shaft's width or so.
-    tolerance = config.entry_min_frac * 2 * min(h, w)
-    near = [cv2.distanceTransform((~p).astype(np.uint8), cv2.DIST_L2, 3) for p in preds]
-    entries = []
-    for i, run in enumerate(runs):
-        if any(d[run[:, 1], run[:, 0]].min() <= tolerance for d in near):
-            continue
-        region = comp & (nearest == i) & (distances[i] <= config.entry_depth_frac * min(h, w))
-        entries.append((region, run.mean(0)))
-    return entries
-
-
-def _split(comp: np.ndarray, regions: list[tuple], config: InstanceConfig) -> list[np.ndarray]:
+def _split(comp: np.ndarray, regions: list[tuple], config: InstanceConfig,
+           shafts: list[tuple | None] = ()) -> list[np.ndarray]:
     """A merged component's pixels (H, W) bool, each given to the region (H, W) bool of least cost.
 
     Cost = distance (px) to the region's shaft axis (principal axis, as far as the region
@@ -204,16 +170,25 @@ def _split(comp: np.ndarray, regions: list[tuple], config: InstanceConfig) -> li
     (x, y)) + `region_weight` x distance to the region (counted up to `region_cap_px`).
     The axis decides along straight shafts, also for shaft parts not seen before, so a
     crossing is not taken for two shafts bouncing off each other; the region term keeps
-    an axis from claiming another instrument's pixels it passes near.
+    an axis from claiming another instrument's pixels it passes near. Where `shafts`
+    gives a track its shaft measured in this frame ((pixels (H, W) bool, border point) or
+    None, per region), the axis is that shaft's, and its pixels are the track's unless
+    another track's shaft holds them too.
     """
     ys, xs = np.nonzero(comp)
     points = np.stack([xs, ys], 1).astype(float)
     costs = []
-    for region, border_point in regions:
+    shafts = list(shafts) + [None] * (len(regions) - len(shafts))
+    for (region, border_point), shaft in zip(regions, shafts):
         outside = cv2.distanceTransform((~region).astype(np.uint8), cv2.DIST_L2, 3)[ys, xs]
-        costs.append(_axis_distance(region, points, border_point)
-                     + config.region_weight * np.minimum(outside, config.region_cap_px))
+        axis = _axis_distance(*((region, points, border_point) if shaft is None else (shaft[0], points, shaft[1])))
+        costs.append(axis + config.region_weight * np.minimum(outside, config.region_cap_px))
     best = np.argmin(np.stack(costs), axis=0)
+    owners = [i for i, shaft in enumerate(shafts) if shaft is not None]
+    if owners:
+        inside = np.stack([shafts[i][0][ys, xs] for i in owners])
+        sole = inside.sum(0) == 1
+        best[sole] = np.array(owners)[np.argmax(inside[:, sole], axis=0)]
     parts = [np.zeros_like(comp) for _ in regions]
     for i, part in enumerate(parts):
         part[ys[best == i], xs[best == i]] = True

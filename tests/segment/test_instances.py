@@ -99,6 +99,32 @@ def test_instruments_touching_from_the_first_frame_are_told_apart_by_where_they_
     assert min(iou(pred[t] == majority(pred[t], gt[t], k), gt[t] == k) for t in range(6) for k in (1, 2, 3)) > 0.7
 
 
+def instrument(tip, angle_deg, width):
+    """An instrument (H, W) bool: jaws (a third of the shaft's width) at `tip`, a clevis (3/4 of it), then the shaft."""
+    a = np.radians(angle_deg)
+    back = np.array([np.cos(a), np.sin(a)])
+    jaws, clevis = np.asarray(tip) + 1.2 * width * back, np.asarray(tip) + 1.7 * width * back
+    mask = np.zeros((H, W), np.uint8)
+    for start, end, w in ((tip, jaws, width // 3), (jaws, clevis, 3 * width // 4)):
+        cv2.line(mask, tuple(int(v) for v in start), tuple(int(v) for v in end), 1, w)
+    return (mask > 0) | shaft(clevis, angle_deg, width)
+
+
+def test_instruments_meeting_tip_to_tip_keep_the_boundary_between_them():
+    """Nearly collinear shafts from opposite borders, jaws touching, the meeting point sliding right and back."""
+    gt = []
+    for t in range(30):
+        x = 70 + 12 * np.sin(np.pi * t / 29)
+        gt.append(paint([instrument((x, 60), 181, 14), instrument((x + 2, 59), 359, 10)]))
+    assert all(cv2.connectedComponents((g > 0).astype(np.uint8))[0] == 2 for g in gt), "the tips must touch"
+    pred = list(track_instances(g > 0 for g in gt))
+    assert ids_kept(pred, gt, 1) and ids_kept(pred, gt, 2) and identity_switches(pred, gt) == 0
+    # The boundary does not drift: each track keeps its own instrument, jaws included, to the end
+    # (the first frame, with no history, is split by where the shafts enter, a little less closely).
+    ious = [min(iou(p == majority(pred[0], gt[0], k), g == k) for k in (1, 2)) for p, g in zip(pred, gt)]
+    assert ious[0] > 0.8 and min(ious[1:]) > 0.88
+
+
 def test_specks_are_dropped_and_thin_parts_kept_with_their_instrument():
     jaw = np.zeros((H, W), np.uint8)
     cv2.line(jaw, (80, 60), (100, 55), 1, 1)  # 1 px wide: the opening removes it
