@@ -23,6 +23,7 @@ from surgvil_label.labels import OTHER_INSTRUMENT, TOOL, TOOL_VALUES
 from surgvil_label.segment.instances import InstanceConfig, Target, choose_target, track_instances
 
 MARKER = ".instances.json"  # inside a rewritten masks/: its originals are in masks_all/
+CONTESTED_MARGIN = 0.03  # of the image width: about half a shaft at working distance
 
 
 def segmented_masks(folder: str | Path) -> Path:
@@ -102,11 +103,28 @@ def _write_target_masks(folder: Path, shots: list[dict], progress) -> None:
         for shot in shots:
             for i in range(shot["start"], shot["end"]):
                 labels, ids = _read(files[i]), _read(folder / "instances" / files[i].name)
-                tool = np.where(ids == shot["target"], TOOL, OTHER_INSTRUMENT)
-                cv2.imwrite(str(stage / files[i].name), np.where(_tool(labels), tool, labels).astype(np.uint8))
+                cv2.imwrite(str(stage / files[i].name), target_labels(labels, ids, shot["target"]))
                 if progress:
                     progress(len(files) + i + 1, 2 * len(files))
         write_json(stage / MARKER, {"targets": [s["target"] for s in shots]})
+
+
+def target_labels(labels: np.ndarray, ids: np.ndarray, target: int | None, margin: float = CONTESTED_MARGIN) -> np.ndarray:
+    """Label mask (H, W) uint8 with only the `target` track as tool; the other instruments and the
+    target's pixels within `margin` (of the width) of them are OTHER_INSTRUMENT.
+
+    Where instruments touch, the split between them is the tracker's guess; a pixel of the
+    other instrument taken for the target's would pull the fit onto it, one of the target's
+    left out only leaves it less to see.
+    """
+    tool = _tool(labels)
+    other = tool & (ids != target)
+    contested = other
+    if margin > 0 and other.any():
+        r = max(1, round(margin * labels.shape[1]))
+        contested = cv2.dilate(other.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)) > 0
+    out = np.where(tool, np.where(contested, OTHER_INSTRUMENT, TOOL), labels)
+    return out.astype(np.uint8)
 
 
 def _mask_files(masks: Path) -> list[Path]:

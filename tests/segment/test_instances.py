@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from surgvil_label.segment.instance_folder import MARKER, write_instances
+from surgvil_label.segment.instance_folder import MARKER, target_labels, write_instances
 from surgvil_label.segment.instances import choose_target, identity_switches, parse_target, track_instances
 
 H, W = 120, 160
@@ -195,10 +195,22 @@ def test_write_instances_keeps_only_the_target_as_tool(two_tool_episode):
     masks, instances = read_all(folder / "masks"), read_all(folder / "instances")
     assert len(masks) == len(instances) == 12 and (folder / "masks" / MARKER).exists()
     for m, ids, g, o in zip(masks, instances, gt, original):
-        assert np.array_equal(m == 1, ids == 2)  # tool = the target instance, nothing else
+        assert not (m == 1)[ids != 2].any()  # tool = the target instance, nothing else
+        assert np.array_equal((m == 1) | (m == 3), o == 1)  # every other instrument pixel is "other"
         assert np.array_equal(m == 2, o == 2)  # needle untouched
-        assert iou(m == 1, g == 2) > 0.8
+        assert iou(m == 1, g == 2) > 0.7
     assert not any(p.name.endswith(".partial") for p in folder.iterdir())
+
+
+def test_target_pixels_next_to_another_instrument_are_left_to_neither():
+    labels = np.zeros((40, 100), np.uint8)
+    labels[10:30, :] = 1
+    ids = np.where(labels == 1, 1, 0).astype(np.uint8)
+    ids[:, 50:] *= 2  # two instruments meeting at x = 50
+    out = target_labels(labels, ids, 1, margin=0.05)  # 5 px of 100
+    assert (out[20, :45] == 1).all() and (out[20, 45:] == 3).all()
+    assert np.array_equal(target_labels(labels, ids, 1, margin=0.0)[20], np.where(np.arange(100) < 50, 1, 3))
+    assert (target_labels(labels, ids, None)[labels == 1] == 3).all()  # a shot without a target
 
 
 def test_write_instances_again_starts_from_the_originals(two_tool_episode):
