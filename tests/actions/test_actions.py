@@ -42,7 +42,12 @@ def test_composing_the_relative_actions_from_the_first_pose_gives_back_the_poses
     actions = relative_actions(track)
     position, quat = compose_actions(track.position[0], track.quat_wxyz[0], actions[:-1])
     assert np.allclose(position, track.position, atol=1e-12)
-    assert np.allclose(quat, track.quat_wxyz, atol=1e-9)  # continuous signs both: equal, not just equivalent
+    assert same_rotations(quat, track.quat_wxyz, atol=1e-9)
+    # Continuous signs both: equal, not just equivalent; except after a half-turn between
+    # frames, where the two signs are equally near and rounding picks one.
+    half_turns = np.abs(np.sum(track.quat_wxyz[1:] * track.quat_wxyz[:-1], axis=1)) < 1e-6
+    if not half_turns.any():
+        assert np.allclose(quat, track.quat_wxyz, atol=1e-9)
     assert np.array_equal(actions[:, 7], np.append(track.jaw[1:], track.jaw[-1]))
 
 
