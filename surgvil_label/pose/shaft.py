@@ -159,49 +159,57 @@ def _distal_direction(tool, centre, along, half_width) -> np.ndarray:
     return along if beyond[1.0] >= beyond[-1.0] else -along
 
 
-def _cross_section(point, along, half_width) -> tuple[np.ndarray, np.ndarray]:
-    """Integer pixel columns and rows across the shaft through `point`, 1.6 half widths each way."""
+def _cross_section(points, along, half_width) -> np.ndarray:
+    """Integer pixel (column, row) across the shaft through points (..., 2), 1.6 half widths each way:
+    (..., A, 2)."""
     normal = np.array([-along[1], along[0]])
     across = np.arange(-1.6 * half_width, 1.6 * half_width + 1)
-    return np.round(point + across[:, None] * normal).astype(int).T
+    return np.round(np.asarray(points)[..., None, :] + across[:, None] * normal).astype(int)
 
 
 def _cut_by_border(tool, point, along, half_width) -> bool:
     """Whether the tool's cross-section through `point` runs into the image border."""
-    h, w = tool.shape
-    u, v = _cross_section(point, along, half_width)
-    outside = (u < 1) | (u >= w - 1) | (v < 1) | (v >= h - 1)
-    if not (0 <= point[0] < w and 0 <= point[1] < h):
-        return True
-    inside_tool = ~outside & tool[v.clip(0, h - 1), u.clip(0, w - 1)]
-    # Tool pixels right next to a stretch outside the image: the border cuts the section.
-    return bool(outside.any() and np.any(inside_tool[:-1] & outside[1:] | outside[:-1] & inside_tool[1:]))
+    return bool(_sections(tool, point[None], along, half_width)[0][0])
 
 
 def _width(tool, point, along, half_width) -> int:
     """Tool pixels on the cross-section through `point`, perpendicular to `along`."""
+    return int(_sections(tool, point[None], along, half_width)[1][0])
+
+
+def _sections(tool, points, along, half_width) -> tuple[np.ndarray, np.ndarray]:
+    """For cross-sections through points (N, 2): whether the image border cuts each, and its tool pixels."""
     h, w = tool.shape
-    u, v = _cross_section(point, along, half_width)
+    u, v = np.moveaxis(_cross_section(points, along, half_width), -1, 0)  # (N, A) each
+    outside = (u < 1) | (u >= w - 1) | (v < 1) | (v >= h - 1)
     valid = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    return int(tool[v[valid], u[valid]].sum())
+    on_tool = valid & tool[v.clip(0, h - 1), u.clip(0, w - 1)]
+    inside_tool = ~outside & on_tool
+    # Tool pixels right next to a stretch outside the image: the border cuts the section.
+    touches = (inside_tool[:, :-1] & outside[:, 1:]) | (outside[:, :-1] & inside_tool[:, 1:])
+    in_image = (points[:, 0] >= 0) & (points[:, 0] < w) & (points[:, 1] >= 0) & (points[:, 1] < h)
+    cut = ~in_image | (outside.any(1) & touches.any(1))
+    return cut, on_tool.sum(1)
 
 
 def _tube_end(tool, centre, distal, half_width) -> np.ndarray:
     """The point on the centre line, walking along `distal`, where the mask narrows below the tube."""
     h, w = tool.shape
-    p, widest = centre, 0
-    for step in range(2 * max(h, w)):
-        p = centre + step * distal
-        if not (0 <= p[0] < w and 0 <= p[1] < h):
-            break
-        if _cut_by_border(tool, p, distal, half_width):
-            break
-        width = _width(tool, p, distal, half_width)
+    steps = np.arange(2 * max(h, w))
+    points = centre + steps[:, None] * distal
+    in_image = (points[:, 0] >= 0) & (points[:, 0] < w) & (points[:, 1] >= 0) & (points[:, 1] < h)
+    last = len(steps) if in_image.all() else int(np.argmin(in_image)) + 1  # the walk stops at the border
+    cut, widths = _sections(tool, points[:last], distal, half_width)
+    widest = 0.0
+    for step, (is_cut, width) in enumerate(zip(cut.tolist(), widths.tolist())):
+        if is_cut:
+            return points[step]
         # Compare with the width just before: perspective narrows the shaft along its length.
-        widest = max(0.97 * widest, width) if step % 4 == 0 else max(widest, 0)
+        if step % 4 == 0:
+            widest = max(0.97 * widest, width)
         if width < 0.92 * widest and width < 0.95 * 2 * half_width:
-            return p
-    return p
+            return points[step]
+    return points[last - 1]
 
 
 def _closest_point_on_axis(pixel, K, point, direction) -> np.ndarray:
