@@ -6,7 +6,7 @@ Prints, per instrument, batch size and window size, the median milliseconds of o
 forward pass (inputs requiring grad, as in fitting) and of forward + backward of
 mask.mean(). The instrument sits 8 cm in front of the camera and the window is a crop
 around its wrist, as the fitting renders it. Then the two views one pose-fitting step
-renders (surgvil_label/pose/optimize.py): B=8 wrist crops of 80x80, unshaded and shaded
+renders (surgvil_label/pose/optimize.py): B=8 wrist crops of 64x64, unshaded and shaded
 (backward through mask, and image when shaded), and B=8 whole frames downscaled 16x to
 60x33 (unshaded).
 """
@@ -24,7 +24,7 @@ from surgvil_label.render import crop_intrinsics, render
 
 BATCHES = (1, 8)
 SIZES = (64, 96, 128, 256)
-FIT_BATCH, CROP_SIZE, FRAME_SIZE = 8, 80, (33, 60)  # FitConfig defaults on a 960x540 video
+FIT_BATCH, CROP_SIZE, FRAME_SIZE = 8, 64, (33, 60)  # FitConfig defaults on a 960x540 video
 FULL_K = torch.tensor([[816.0, 0.0, 479.5], [0.0, 816.0, 269.5], [0.0, 0.0, 1.0]])
 
 

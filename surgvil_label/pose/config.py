@@ -18,10 +18,10 @@ class FitConfig:
     dice_weight: float = 1.0
     temporal_weight: float = 0.05
     window: int = 8  # frames optimised together, coupled by the temporal term
-    iterations: int = 16  # Adam steps per window
+    iterations: int = 32  # Adam steps per window
     first_iterations: int = 60  # for the hypotheses kept on the first frame
     hypotheses_kept: int = 8  # refined fully; six times as many briefly
-    crop_size: int = 80  # rendered wrist crop, pixels
+    crop_size: int = 64  # rendered wrist crop, pixels
     frame_downscale: int = 16  # the whole-frame view, 1/16 of the video's size
     softness: float = 0.7  # soft silhouette edge, rendered pixels
     lr_translation_mm: float = 0.4

@@ -50,10 +50,11 @@ def fit_first_frame(instrument: Instrument, axis: ShaftAxis, view: FrameViews, c
     coarse = build_targets([view], straight[None], camera, frame_K, config.crop_size // 2, config.device)
     targets = build_targets([view], straight[None], camera, frame_K, config.crop_size, config.device)
     scores = crop_dice(instrument, T_t, q_t, coarse, config)
-    # Coarse Dice barely tells the basins apart: refine many briefly, then the best few fully.
+    # Coarse Dice barely tells the basins apart: refine many briefly in the coarse crop, then
+    # the best few fully.
     first = FitConfig(**{**config.__dict__, "temporal_weight": 0.0})
     best = torch.argsort(scores)[: 6 * config.hypotheses_kept]
-    brief = refine(instrument, T_t[best], q_t[best], repeat_targets(targets, len(best)), first, config.first_iterations // 4)
+    brief = refine(instrument, T_t[best], q_t[best], repeat_targets(coarse, len(best)), first, config.first_iterations // 4)
     best = torch.argsort(brief.loss)[: config.hypotheses_kept]
     solution = refine(instrument, brief.T_camera_shaft[best], brief.joints[best], repeat_targets(targets, len(best)), first,
                       config.first_iterations)
