@@ -4,7 +4,9 @@ The first frame with a visible tool is found from hypotheses (`initial.py`); fro
 frames go in windows, each frame starting from the last fitted pose moved on at the last
 velocity, and the window's frames are optimised together. Frames whose tool is absent are
 skipped (their pose is held and flagged), so they never pull on their neighbours. A scene
-cut starts afresh: no window spans it and nothing is carried across it.
+cut starts afresh: no window spans it and nothing is carried across it. A window that
+explains its frames much worse than the shot's best did is searched afresh too, and the
+fresh fit kept where it does better.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from surgvil_label.instruments import Instrument
 from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.frames import roll_of, shaft_frames
 from surgvil_label.pose.initial import fit_first_frame
-from surgvil_label.pose.optimize import refine
+from surgvil_label.pose.optimize import Solution, refine
 from surgvil_label.pose.quality import FrameFit, frame_fits, held_absent
 from surgvil_label.pose.search import search_around
 from surgvil_label.pose.shaft import shaft_axis_from_mask
@@ -28,6 +30,10 @@ from surgvil_label.pose.targets import FrameViews, build_targets, frame_intrinsi
 from surgvil_label.video import Camera
 
 Progress = Callable[[int, int], None]
+# A window whose median image loss is this far above the shot's best so far has probably
+# slid into a wrong basin (the roll drifting while the wrist joints make up for it): the
+# search of a first frame is tried on it, and kept where it explains the window better.
+DRIFT_RATIO = 1.3
 
 
 @dataclass
@@ -98,20 +104,53 @@ class _Tracker:
         self.instrument, self.camera, self.config = instrument, camera, config
         self.frame_K = frame_intrinsics(camera, config.frame_downscale)
         self.history: list[tuple[torch.Tensor, torch.Tensor]] = []  # fitted (T_camera_shaft, joints)
+        self.reference_loss: float | None = None  # the shot's best window image loss
 
     def fit_window(self, views: list[FrameViews]) -> list[FrameFit]:
         present = [v for v in views if v.tool_pixels >= self.config.min_tool_pixels]
         if present and not self.history:
             present = self._start(present)
+            self.reference_loss = None
         solution = None
         if present:
-            T0, q0 = self._searched_starts(present)
-            tool = self.instrument.tool_pose(T0, q0).cpu().numpy()
-            targets = build_targets(present, tool, self.camera, self.frame_K, self.config.crop_size, self.config.device)
-            solution = refine(self.instrument, T0, q0, targets, self.config, self.config.iterations, self._anchors())
+            solution = self._refined(present)
+            if self._drifted(solution):
+                solution = self._recovered(present, solution)
             self.history += list(zip(solution.T_camera_shaft, solution.joints))
             self.history = self.history[-3:]
         return frame_fits(self.instrument, self.camera, views, present, solution, self.config)
+
+    def _refined(self, present: list[FrameViews]) -> Solution:
+        T0, q0 = self._searched_starts(present)
+        tool = self.instrument.tool_pose(T0, q0).cpu().numpy()
+        targets = build_targets(present, tool, self.camera, self.frame_K, self.config.crop_size, self.config.device)
+        return refine(self.instrument, T0, q0, targets, self.config, self.config.iterations, self._anchors())
+
+    def _drifted(self, solution: Solution) -> bool:
+        loss = self._image_loss(solution)
+        if self.reference_loss is None or loss < self.reference_loss:
+            self.reference_loss = loss
+        return loss > DRIFT_RATIO * self.reference_loss
+
+    def _recovered(self, present: list[FrameViews], solution: Solution) -> Solution:
+        """The window fitted again from its last frame's first-frame search, if that explains it better."""
+        tracked, view = self.history, present[-1]
+        axis = shaft_axis_from_mask(view.tool, self.camera.K)
+        if axis is not None:
+            first = fit_first_frame(self.instrument, axis, view, self.camera, self.frame_K, self.config)
+            self.history = [(first.T_camera_shaft[0], first.joints[0])]
+            again = self._refined(present)
+            if self._image_loss(again) < self._image_loss(solution):
+                self.reference_loss = min(self.reference_loss, self._image_loss(again))
+                return again
+        # The loss rose with the scene, not by drift: that level is the shot's new normal.
+        self.history, self.reference_loss = tracked, self._image_loss(solution)
+        return solution
+
+    def _image_loss(self, solution: Solution) -> float:
+        """Median over the window of the loss without its temporal term."""
+        loss = self.config.dice_weight * solution.dice + self.config.ssim_weight * (1 - solution.ssim)
+        return float(loss.median())
 
     def _start(self, present: list[FrameViews]) -> list[FrameViews]:
         """Finds the first frame by hypotheses; returns the frames still to fit."""

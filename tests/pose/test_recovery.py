@@ -1,0 +1,61 @@
+"""A tracker that slid into a wrong basin searches afresh and comes back."""
+
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from surgvil_label.instruments import load_instrument
+from surgvil_label.pose import fit
+from surgvil_label.pose.accuracy import pose_errors
+from surgvil_label.pose.config import FitConfig
+from surgvil_label.pose.episode import load_camera
+from surgvil_label.pose.frames import roll_about_shaft
+from surgvil_label.pose.search import frame_loss
+from surgvil_label.pose.targets import FrameViews, build_targets
+from surgvil_label.video import read_frames
+
+FRAMES = 8
+
+
+@pytest.fixture(scope="module")
+def episode(synth_episode):
+    return synth_episode(instrument="mcs", frames=FRAMES, width=960, height=540, seed=21)
+
+
+def fitted_from_a_wrong_basin(episode, monkeypatch, drift_ratio: float) -> dict:
+    """Errors of one window fitted by a tracker whose last pose is the truth rolled by 90 deg."""
+    monkeypatch.setattr(fit, "DRIFT_RATIO", drift_ratio)
+    gt = json.loads((episode / "gt.json").read_text())
+    instrument, camera, config = load_instrument("mcs"), load_camera(episode / "camera.json"), FitConfig()
+    masks = [cv2.imread(str(episode / "masks" / f"{i:06d}.png"), cv2.IMREAD_GRAYSCALE) == 1 for i in range(FRAMES)]
+    views = [FrameViews(i, rgb, mask, config.frame_downscale)
+             for i, (rgb, mask) in enumerate(zip(read_frames(episode / "video.mp4"), masks))]
+    T_true = torch.tensor([gt["frames"][0]["T_camera_shaft"]], dtype=torch.float32)
+    q_true = torch.tensor([[gt["frames"][0]["joints"][k] for k in ("pitch", "yaw", "jaw")]], dtype=torch.float32)
+    tracker = fit._Tracker(instrument, camera, config)
+    # What the tracker measured while it was right: the true pose's loss on the first frame.
+    targets = build_targets(views[:1], instrument.tool_pose(T_true, q_true).numpy(), camera, tracker.frame_K,
+                            config.crop_size, "cpu")
+    tracker.reference_loss = float(frame_loss(instrument, T_true, q_true, targets, config)[0])
+    tracker.history = [(T_true[0] @ roll_about_shaft(torch.tensor([math.pi / 2]))[0], q_true[0])]
+    frames = tracker.fit_window(views)
+    poses = {"instrument": "mcs", "frames": [f.to_json() for f in frames]}
+    return pose_errors(poses, {**gt, "frames": gt["frames"][:FRAMES]})
+
+
+@pytest.mark.slow
+def test_a_drifted_tracker_finds_the_right_basin_again(episode, monkeypatch):
+    errors = fitted_from_a_wrong_basin(episode, monkeypatch, fit.DRIFT_RATIO)
+    # A fresh fit of this episode: 8 deg and 1.2 mm (median); the wrong basin, 66 deg.
+    assert np.median(errors["rotation_deg"]) < 15
+    assert np.median(errors["tip_m"]) < 0.004
+
+
+@pytest.mark.slow
+def test_without_the_fresh_search_the_wrong_basin_sticks(episode, monkeypatch):
+    errors = fitted_from_a_wrong_basin(episode, monkeypatch, math.inf)
+    assert np.median(errors["rotation_deg"]) > 30
