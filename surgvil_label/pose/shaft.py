@@ -17,9 +17,11 @@ import numpy as np
 SHAFT_RADIUS = 0.00415  # metres (8.3 mm shaft)
 TUBE_END = -0.0065  # z_S of the shaft tube's distal end, metres (the MJCF `shaft_tube`)
 # The tube's end face is a disc seen obliquely: its ellipse keeps the mask at full width a
-# little past the end. Measured on synthetic episodes: ~2 mm (median) further distal.
-NARROWING_PAST_END = 0.002
+# little past the end, and the narrowing must last a few pixels to count. Measured on
+# synthetic episodes (ground-truth masks): ~1.5 mm (median) further distal.
+NARROWING_PAST_END = 0.0015
 MIN_SHAFT_PIXELS = 200
+PERSISTENCE = 5  # steps (pixels) a narrowing must last to end the tube
 
 
 @dataclass(frozen=True)
@@ -200,16 +202,19 @@ def _tube_end(tool, centre, distal, half_width) -> np.ndarray:
     in_image = (points[:, 0] >= 0) & (points[:, 0] < w) & (points[:, 1] >= 0) & (points[:, 1] < h)
     last = len(steps) if in_image.all() else int(np.argmin(in_image)) + 1  # the walk stops at the border
     cut, widths = _sections(tool, points[:last], distal, half_width)
-    widest = 0.0
-    for step, (is_cut, width) in enumerate(zip(cut.tolist(), widths.tolist())):
-        if is_cut:
-            return points[step]
-        # Compare with the width just before: perspective narrows the shaft along its length.
-        if step % 4 == 0:
-            widest = max(0.97 * widest, width)
-        if width < 0.92 * widest and width < 0.95 * 2 * half_width:
-            return points[step]
-    return points[last - 1]
+    # The reference is the median width just behind, not the widest: a segmenter's bump on
+    # the edge then neither hides the end nor, once passed, fakes a narrowing. The
+    # narrowing must hold for a few steps, so a notch does not end the tube either.
+    behind = max(int(half_width / 2), 4)
+    narrow = np.zeros(len(widths), bool)
+    for step in range(1, len(widths)):
+        reference = np.median(widths[max(step - behind, 0) : step])
+        narrow[step] = widths[step] < 0.92 * reference and widths[step] < 0.95 * 2 * half_width
+    held = narrow.copy()
+    for k in range(1, PERSISTENCE):
+        held[:-k] &= narrow[k:]
+    stops = np.flatnonzero(cut | held)
+    return points[stops[0]] if len(stops) else points[last - 1]
 
 
 def _closest_point_on_axis(pixel, K, point, direction) -> np.ndarray:

@@ -43,3 +43,23 @@ def test_roll_round_trip():
     T = shaft_frames(rng.normal(size=(20, 3)), direction, roll)
     np.testing.assert_allclose(roll_of(T), roll, atol=1e-12)
     np.testing.assert_allclose(np.linalg.det(T[:, :3, :3]), 1.0, atol=1e-12)
+
+
+def test_a_segmenters_ragged_edges_neither_flip_the_shaft_nor_end_it_early(synth_episode):
+    """Bumps along the shaft's edge, as a segmenter leaves them, used to end the tube right
+    after the first bump (a "narrowing" against the bump's width) and flip the axis."""
+    episode = synth_episode(frames=6, width=960, height=540, seed=9, instrument="mcs")
+    gt = json.loads((episode / "gt.json").read_text())
+    camera = Camera.load(episode / "camera.json")
+    rng = np.random.default_rng(3)
+    for frame in gt["frames"]:
+        tool = cv2.imread(str(episode / "masks" / f"{frame['index']:06d}.png"), cv2.IMREAD_GRAYSCALE) == 1
+        ragged = tool.astype(np.uint8)
+        contour = max(cv2.findContours(ragged, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)[0], key=len)[:, 0]
+        for x, y in contour[rng.choice(len(contour), 12, replace=False)]:
+            cv2.circle(ragged, (int(x), int(y)), 4, 1, -1)
+        T = np.array(frame["T_camera_shaft"])
+        axis = shaft_axis_from_mask(ragged.astype(bool), camera.K)
+        assert axis is not None
+        assert axis.direction @ T[:3, 2] > np.cos(np.radians(5))
+        assert np.linalg.norm(axis.origin - T[:3, 3]) < 0.004
