@@ -5,7 +5,7 @@ from __future__ import annotations
 import datetime as dt
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 
 class Progress(BaseModel):
@@ -139,6 +139,13 @@ class ExportsPublic(BaseModel):
 class TokenCreate(BaseModel):
     role: Literal["admin", "uploader", "reviewer", "consumer"]
     name: str = Field(min_length=1, max_length=128)
+
+    @field_validator("name")
+    @classmethod
+    def _says_who(cls, name: str) -> str:
+        if not name.strip():  # Python's whitespace, U+0085 and the like included
+            raise ValueError("a token needs a name saying who or what uses it")
+        return name
 
 
 class TokenCreated(BaseModel):

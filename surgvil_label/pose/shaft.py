@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 SHAFT_RADIUS = 0.00415  # metres (8.3 mm shaft)
 TUBE_END = -0.0065  # z_S of the shaft tube's distal end, metres (the MJCF `shaft_tube`)
@@ -206,14 +207,14 @@ def _tube_end(tool, centre, distal, half_width) -> np.ndarray:
     # the edge then neither hides the end nor, once passed, fakes a narrowing. The
     # narrowing must hold for a few steps, so a notch does not end the tube either.
     behind = max(int(half_width / 2), 4)
-    narrow = np.zeros(len(widths), bool)
-    for step in range(1, len(widths)):
-        reference = np.median(widths[max(step - behind, 0) : step])
-        narrow[step] = widths[step] < 0.92 * reference and widths[step] < 0.95 * 2 * half_width
-    held = narrow.copy()
-    for k in range(1, PERSISTENCE):
-        held[:-k] &= narrow[k:]
-    stops = np.flatnonzero(cut | held)
+    reference = np.array([np.median(widths[max(step - behind, 0) : step]) if step else widths[0]
+                          for step in range(min(behind, last))])
+    if last > behind:
+        reference = np.concatenate([reference, np.median(sliding_window_view(widths[:-1], behind), axis=1)])
+    padded = np.concatenate([widths, np.full(PERSISTENCE - 1, widths[-1])])
+    ahead = sliding_window_view(padded, PERSISTENCE).max(axis=1)  # the widest of the next few steps
+    narrowed = (widths < 0.95 * 2 * half_width) & (ahead < 0.92 * reference)
+    stops = np.flatnonzero(cut | narrowed)
     return points[stops[0]] if len(stops) else points[last - 1]
 
 

@@ -133,6 +133,13 @@ def test_a_revoked_token_is_refused(client, admin):
     assert client.get("/api/v1/episodes", headers=headers).status_code == 401
 
 
+def test_a_token_named_only_by_whitespace_is_refused(client, admin):
+    for name in ("   ", "\x85", "\u2003"):  # U+0085 and the em space are whitespace too
+        made = client.post("/api/v1/tokens", headers=admin, json={"role": "reviewer", "name": name})
+        assert made.status_code == 422, made.text
+        assert "name saying who" in made.text
+
+
 def test_episodes_page_and_filter(client, admin, small_video):
     video = upload(client, admin, small_video, episodes=json.dumps([[i, i + 2] for i in range(0, 10, 2)])).json()
     page = client.get("/api/v1/episodes", headers=admin, params={"page": 2, "page_size": 2}).json()
