@@ -25,7 +25,7 @@ from surgvil_label.pose.initial import fit_first_frame
 from surgvil_label.pose.optimize import Solution, refine
 from surgvil_label.pose.quality import FrameFit, frame_fits, held_absent
 from surgvil_label.pose.search import search_around
-from surgvil_label.pose.shaft import shaft_axis_from_mask
+from surgvil_label.pose.shaft import ShaftAxis, shaft_axis_from_mask
 from surgvil_label.pose.targets import FrameViews, build_targets, frame_intrinsics
 from surgvil_label.video import Camera
 
@@ -135,7 +135,7 @@ class _Tracker:
     def _recovered(self, present: list[FrameViews], solution: Solution) -> Solution:
         """The window fitted again from its last frame's first-frame search, if that explains it better."""
         tracked, view = self.history, present[-1]
-        axis = shaft_axis_from_mask(view.tool, self.camera.K)
+        axis = self._axis(view)
         if axis is not None:
             first = fit_first_frame(self.instrument, axis, view, self.camera, self.frame_K, self.config)
             self.history = [(first.T_camera_shaft[0], first.joints[0])]
@@ -155,7 +155,7 @@ class _Tracker:
     def _start(self, present: list[FrameViews]) -> list[FrameViews]:
         """Finds the first frame by hypotheses; returns the frames still to fit."""
         for k, view in enumerate(present):
-            axis = shaft_axis_from_mask(view.tool, self.camera.K)
+            axis = self._axis(view)
             if axis is None:
                 continue
             first = fit_first_frame(self.instrument, axis, view, self.camera, self.frame_K, self.config)
@@ -182,17 +182,24 @@ class _Tracker:
             starts.append((T, q))
         return torch.stack([t for t, _ in starts]), torch.stack([j for _, j in starts])
 
+    def _axis(self, view: FrameViews) -> ShaftAxis | None:
+        return shaft_axis_from_mask(view.tool, self.camera.K, hidden=view.hidden)
+
     def _onto_shaft_axis(self, view: FrameViews, T: torch.Tensor) -> torch.Tensor:
         """A shaft pose (4, 4) moved onto the shaft axis this frame's mask shows, roll kept.
 
         The closed-form axis is good to a fraction of a millimetre and a degree, far
-        better than a prediction across a fast move.
+        better than a prediction across a fast move. Where another instrument hides the
+        tube's end, the pose keeps its place along the axis, but no nearer than the end seen.
         """
-        axis = shaft_axis_from_mask(view.tool, self.camera.K)
+        axis = self._axis(view)
         T_np = T[None].cpu().numpy().astype(float)
         if axis is None or axis.direction @ T_np[0, :3, 2] <= 0.9:
             return T
-        moved = shaft_frames(axis.origin[None], axis.direction[None], roll_of(T_np))[0]
+        origin = axis.origin
+        if not axis.end_seen:
+            origin = origin + max(0.0, (T_np[0, :3, 3] - origin) @ axis.direction) * axis.direction
+        moved = shaft_frames(origin[None], axis.direction[None], roll_of(T_np))[0]
         return torch.as_tensor(moved, device=T.device, dtype=T.dtype)
 
     def _anchors(self) -> torch.Tensor | None:

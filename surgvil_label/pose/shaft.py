@@ -5,6 +5,8 @@ a plane through the camera centre tangent to the cylinder, so the axis runs alon
 planes' intersection direction at distance r from both: depth included. Where the mask
 narrows from the shaft's width to the clevis's marks the end of the shaft tube, which
 fixes the position along the axis. Only roll and the wrist joints are left to search.
+Where another instrument hides the tube's end, the narrowing seen is only where the tube
+disappears: the axis then says so (`end_seen`), and the position along it is a bound.
 """
 
 from __future__ import annotations
@@ -32,13 +34,23 @@ class ShaftAxis:
     origin: np.ndarray  # (3,) the shaft frame origin (pitch axis), z_S = 0
     direction: np.ndarray  # (3,) z_S
     edge_residual_px: float  # RMS distance of the edge points to their fitted lines
+    # False where the tube disappears behind another instrument: its end lies at or beyond
+    # the one seen, so `origin` is the nearest the shaft origin can be.
+    end_seen: bool = True
 
 
-def shaft_axis_from_mask(tool: np.ndarray, K: np.ndarray, radius: float = SHAFT_RADIUS) -> ShaftAxis | None:
+def shaft_axis_from_mask(tool: np.ndarray, K: np.ndarray, radius: float = SHAFT_RADIUS,
+                         hidden: np.ndarray | None = None) -> ShaftAxis | None:
     """Fits the shaft axis to a boolean tool mask (H, W) seen through intrinsics K (3, 3).
+
+    `hidden` (H, W) bool: pixels of other instruments, which may cover the tool. The tool's
+    outline next to them is not its silhouette.
 
     Returns None when no elongated shaft can be found (tool absent or mostly hidden).
     """
+    near_hidden = None
+    if hidden is not None and hidden.any():
+        near_hidden = cv2.dilate(hidden.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
     ridge = _ridge(tool)
     if ridge is None:
         return None
@@ -46,7 +58,8 @@ def shaft_axis_from_mask(tool: np.ndarray, K: np.ndarray, radius: float = SHAFT_
     distal = _distal_direction(tool, centre, along, half_width)
     # A shaft width short of the tube's end keeps the clevis out of the edge lines; a shaft
     # seen steeply, cut short by the border, may show too little tube for that margin.
-    edges = next((e for margin in (2.0, 1.0) if (e := _edge_lines(tool, centre, along, half_width, distal, margin))), None)
+    edges = next((e for margin in (2.0, 1.0)
+                  if (e := _edge_lines(tool, centre, along, half_width, distal, margin, near_hidden))), None)
     if edges is None:
         return None
     (line_a, line_b), residual = edges
@@ -59,7 +72,14 @@ def shaft_axis_from_mask(tool: np.ndarray, K: np.ndarray, radius: float = SHAFT_
         direction = -direction
     tube_end_px = _tube_end(tool, centre, distal, half_width)
     tube_end = _closest_point_on_axis(tube_end_px, K, point, direction)
-    return ShaftAxis(tube_end - (TUBE_END + NARROWING_PAST_END) * direction, direction, residual)
+    end_seen = near_hidden is None or not _hidden_ahead(near_hidden, tube_end_px, distal, half_width)
+    return ShaftAxis(tube_end - (TUBE_END + NARROWING_PAST_END) * direction, direction, residual, end_seen)
+
+
+def _hidden_ahead(near_hidden, end_px, distal, half_width) -> bool:
+    """Whether another instrument's pixels lie on the cross-sections at and just past the tube's end."""
+    points = end_px + np.arange(PERSISTENCE + 3)[:, None] * distal
+    return bool(_sections(near_hidden, points, distal, half_width)[1].any())
 
 
 def _ridge(tool: np.ndarray):
@@ -81,11 +101,11 @@ def _ridge(tool: np.ndarray):
     return centre, axes[0], peak
 
 
-def _edge_lines(tool, centre, along, half_width, distal, margin: float = 2.0):
+def _edge_lines(tool, centre, along, half_width, distal, margin: float = 2.0, near_hidden=None):
     """Two image lines (a, b, c) with a x + b y + c = 0 along the shaft's silhouette.
 
     Only contour points of the shaft tube count: between where it enters and `margin` half
-    widths short of its distal end, away from the image border.
+    widths short of its distal end, away from the image border and from other instruments.
     """
     contours, _ = cv2.findContours(tool.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     points = np.concatenate([c[:, 0, :] for c in contours]).astype(float)
@@ -95,6 +115,9 @@ def _edge_lines(tool, centre, along, half_width, distal, margin: float = 2.0):
     parallel = np.abs(tangents @ along) > 0.97
     h, w = tool.shape
     inside = (points[:, 0] > 1) & (points[:, 0] < w - 2) & (points[:, 1] > 1) & (points[:, 1] < h - 2)
+    if near_hidden is not None:
+        pixels = points.astype(int)
+        inside &= ~near_hidden[pixels[:, 1], pixels[:, 0]]
     end = _tube_end(tool, centre, distal, half_width)
     before_end = (points - end) @ distal < -margin * half_width
     points = points[inside & before_end & parallel]

@@ -20,7 +20,7 @@ class FrameViews:
 
     def __init__(self, index: int, rgb: np.ndarray, tool: np.ndarray, downscale_factor: int,
                  hidden: np.ndarray | None = None):
-        self.index, self.rgb, self.tool = index, rgb, tool
+        self.index, self.rgb, self.tool, self.hidden = index, rgb, tool, hidden
         self.tool_pixels = int(tool.sum())
         self.visible = np.ones(tool.shape, np.float32) if hidden is None else (~hidden).astype(np.float32)
         h, w = tool.shape
