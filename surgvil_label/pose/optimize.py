@@ -38,7 +38,8 @@ class Solution:
     dice: torch.Tensor  # (B,) final 1 - Dice, both views summed
     ssim: torch.Tensor  # (B,) final SSIM of the crop
     iou: torch.Tensor  # (B,) IoU of the hard masks, the worse of the two views
-    coverage: torch.Tensor  # (B,) observed / rendered tool area in the whole-frame view
+    coverage: torch.Tensor  # (B,) observed / rendered tool area in the whole-frame view, hidden parts unobserved
+    wrist_seen: torch.Tensor  # (B,) share of the rendered wrist crop's tool that no other instrument may hide
 
 
 def refine(instrument: Instrument, T0: torch.Tensor, joints0: torch.Tensor, targets: Targets, config: FitConfig,
@@ -77,9 +78,14 @@ def refine(instrument: Instrument, T0: torch.Tensor, joints0: torch.Tensor, targ
 def _solution(T, q, terms: dict, targets: Targets) -> Solution:
     with torch.no_grad():
         iou = torch.minimum(_iou(terms["crop_seen"], targets.crop_mask), _iou(terms["frame_seen"], targets.frame_mask))
-        rendered = (terms["frame_seen"] > 0.5).flatten(1).sum(1).clamp(min=1)
+        # Behind another instrument the tool is not observed either: the IoU, taken over the
+        # visible pixels only, cannot vouch for what is hidden.
+        rendered = (terms["frame"].mask > 0.5).flatten(1).sum(1).clamp(min=1)
         coverage = (targets.frame_mask > 0.5).flatten(1).sum(1) / rendered
-    return Solution(T, q, terms["loss"].detach(), terms["dice"].detach(), 1 - terms["ssim"].detach(), iou, coverage)
+        crop = terms["crop"].mask.flatten(1)
+        wrist_seen = terms["crop_seen"].flatten(1).sum(1) / crop.sum(1).clamp(min=1e-6)
+    return Solution(T, q, terms["loss"].detach(), terms["dice"].detach(), 1 - terms["ssim"].detach(), iou, coverage,
+                    wrist_seen)
 
 
 def _iou(rendered: torch.Tensor, observed: torch.Tensor) -> torch.Tensor:

@@ -71,7 +71,9 @@ def frame_fits(instrument: Instrument, camera: Camera, views, present, solution,
 
 def _fit(k, index, solution, T_tool, tips, camera: Camera, config: FitConfig) -> FrameFit:
     iou = float(solution.iou[k])
-    confidence = confidence_from_iou(iou)
+    # Roll, wrist and jaws are read off the wrist: the share of it hidden by another
+    # instrument is a share the fit could not see.
+    confidence = confidence_from_iou(iou) * float(solution.wrist_seen[k])
     flags = []
     if float(solution.coverage[k]) < 0.6:
         flags.append(OCCLUDED)
@@ -86,6 +88,7 @@ def _fit(k, index, solution, T_tool, tips, camera: Camera, config: FitConfig) ->
         "iou": round(iou, 5),
         "ssim": round(float(solution.ssim[k]), 5),
         "loss": round(float(solution.loss[k]), 6),
+        "wrist_seen": round(float(solution.wrist_seen[k]), 4),
     }
     as_np = lambda t: t.detach().cpu().numpy().astype(float)  # noqa: E731
     return FrameFit(index, as_np(solution.T_camera_shaft[k]), as_np(T_tool[k]), as_np(solution.joints[k]), tip,

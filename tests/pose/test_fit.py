@@ -36,7 +36,7 @@ def test_fit_writes_poses_json(fitted):
     assert poses["instrument"] == "mcs" and poses["fps"] == 30.0 and len(poses["frames"]) == 16
     frame = poses["frames"][0]
     assert set(frame) >= {"index", "T_camera_tool", "T_camera_shaft", "joints", "tip_camera", "quality", "confidence", "flags"}
-    assert set(frame["quality"]) == {"dice", "iou", "ssim", "loss"}
+    assert set(frame["quality"]) == {"dice", "iou", "ssim", "loss", "wrist_seen"}
     assert all(0.0 <= f["confidence"] <= 1.0 for f in poses["frames"])
     assert isinstance(poses["low_confidence_frames"], list)
 

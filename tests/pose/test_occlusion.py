@@ -20,7 +20,7 @@ HIDDEN_FROM = 0.02  # metres proximal of the shaft origin: everything distal of 
 
 @pytest.fixture(scope="module")
 def episode(synth_episode):
-    return synth_episode(instrument="mcs", frames=FRAMES, width=960, height=540, seed=21)
+    return synth_episode(instrument="mcs", frames=FRAMES, width=960, height=540, seed=22)
 
 
 def covered(tool: np.ndarray, T: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -32,9 +32,10 @@ def covered(tool: np.ndarray, T: np.ndarray, K: np.ndarray) -> np.ndarray:
     return (xs - start[0]) * distal[0] + (ys - start[1]) * distal[1] > 0
 
 
-def along_errors(episode, tell_hidden: bool) -> tuple[np.ndarray, np.ndarray]:
-    """|origin error along the shaft| (m) per frame of one window, tracked from the first frame's true pose,
-    and how far the shaft truly slid along itself since that frame (what the covered view cannot show)."""
+def tracked(episode, tell_hidden: bool) -> tuple[list, np.ndarray, np.ndarray]:
+    """One window tracked from the first frame's true pose: its FrameFits, |origin error along the
+    shaft| (m) per frame, and how far the shaft truly slid along itself since the first frame
+    (what the covered view cannot show)."""
     gt = json.loads((episode / "gt.json").read_text())["frames"]
     instrument, camera, config = load_instrument("mcs"), load_camera(episode / "camera.json"), FitConfig()
     views = []
@@ -50,18 +51,22 @@ def along_errors(episode, tell_hidden: bool) -> tuple[np.ndarray, np.ndarray]:
     T_true = np.array([g["T_camera_shaft"] for g in gt[:FRAMES]])
     along = np.abs(np.einsum("ni,ni->n", T_fit[:, :3, 3] - T_true[:, :3, 3], T_true[:, :3, 2]))
     slid = np.abs(np.einsum("ni,ni->n", T_true[:, :3, 3] - T_true[:1, :3, 3], T_true[:, :3, 2]))
-    return along, slid
+    return frames, along, slid
 
 
 @pytest.mark.slow
 def test_a_hidden_wrist_keeps_the_tracked_place_along_the_shaft(episode):
-    # The place is held, so the error is about the slide since the first frame (0.7 mm per frame
-    # here). Measured: 4.7 mm median error for a 2.5 mm median slide.
-    along, slid = along_errors(episode, tell_hidden=True)
+    # The place is held, so the error is at most about the slide since the first frame (1.4 mm
+    # per frame here). Measured: 2.8 mm median error for a 5.0 mm median slide.
+    frames, along, slid = tracked(episode, tell_hidden=True)
     assert np.median(along) < np.median(slid) + 0.003
+    # With the wrist out of sight, roll and jaws are guesses: the frames say so.
+    assert all(f.confidence < 0.1 and "low_confidence" in f.flags for f in frames)
+    assert all(f.quality["wrist_seen"] < 0.1 for f in frames)
 
 
 @pytest.mark.slow
 def test_taken_for_the_tube_end_the_occluders_edge_pulls_the_shaft_short(episode):
-    along, slid = along_errors(episode, tell_hidden=False)  # measured: 9.6 mm
-    assert np.median(along) > np.median(slid) + 0.005
+    frames, along, _ = tracked(episode, tell_hidden=False)
+    assert np.median(along) > 0.015  # measured: 20 mm, at a confidence of 0.7-1.0
+    assert all(f.quality["wrist_seen"] == 1.0 for f in frames)  # nothing known to be hidden
