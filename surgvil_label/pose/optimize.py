@@ -39,7 +39,7 @@ class Solution:
     ssim: torch.Tensor  # (B,) final SSIM of the crop
     iou: torch.Tensor  # (B,) IoU of the hard masks, the worse of the two views
     coverage: torch.Tensor  # (B,) observed / rendered tool area in the whole-frame view, hidden parts unobserved
-    wrist_seen: torch.Tensor  # (B,) share of the rendered wrist crop's tool that no other instrument may hide
+    wrist_seen: torch.Tensor  # (B,) share of the rendered wrist crop's tool the image shows (not hidden, in view)
 
 
 def refine(instrument: Instrument, T0: torch.Tensor, joints0: torch.Tensor, targets: Targets, config: FitConfig,

@@ -71,8 +71,8 @@ def frame_fits(instrument: Instrument, camera: Camera, views, present, solution,
 
 def _fit(k, index, solution, T_tool, tips, camera: Camera, config: FitConfig) -> FrameFit:
     iou = float(solution.iou[k])
-    # Roll, wrist and jaws are read off the wrist: the share of it hidden by another
-    # instrument is a share the fit could not see.
+    # Roll, wrist and jaws are read off the wrist: the share of it behind another instrument
+    # or past the frame's edge is a share the fit could not see.
     confidence = confidence_from_iou(iou) * float(solution.wrist_seen[k])
     flags = []
     if float(solution.coverage[k]) < 0.6:
