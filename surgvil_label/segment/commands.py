@@ -16,7 +16,7 @@ def add_commands(subparsers) -> None:
     """Adds `train-segmenter` and `segment` to an argparse subparsers object."""
     train = subparsers.add_parser("train-segmenter", help="train the instrument/needle segmenter (or fine-tune it on your masks)")
     train.add_argument("--out", type=Path, required=True, help="checkpoint to write (NAME.safetensors, plus NAME.json)")
-    train.add_argument("--steps", type=int, default=2400)
+    train.add_argument("--steps", type=int, default=None, help="optimisation steps (default 4800, as the shipped one)")
     train.add_argument("--batch-size", type=int, default=16)
     train.add_argument("--lr", type=float, default=None, help="peak learning rate (default 2e-3, 5e-4 when fine-tuning)")
     train.add_argument("--episodes", type=int, default=None,
@@ -56,7 +56,8 @@ def _train(args) -> int:
     init = args.init
     if init is None and args.user_data is not None and not args.from_scratch:
         init = SHIPPED
-    config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, episodes=args.episodes,
+    steps = {} if args.steps is None else {"steps": args.steps}
+    config = TrainConfig(**steps, batch_size=args.batch_size, lr=args.lr, episodes=args.episodes,
                          seed=args.seed, workers=args.workers, threads=args.threads)
     report = train_segmenter(args.out, config, cache=args.frames, user_data=args.user_data, init=init,
                              device=args.device, restart=args.restart, log=lambda line: print(line, flush=True))

@@ -34,7 +34,7 @@ class TrainConfig:
     where two threads keep waiting for each other.
     """
 
-    steps: int = 2400
+    steps: int = 4800
     batch_size: int = 16
     crop: tuple[int, int] = (160, 256)  # (height, width) of training views, working-resolution pixels
     lr: float | None = None  # None: 2e-3 from scratch, 5e-4 from a checkpoint
