@@ -8,6 +8,7 @@ import sys
 import pytest
 import schemathesis
 from hypothesis import HealthCheck, given, settings
+from schemathesis.checks import not_a_server_error
 from schemathesis.specs.openapi.checks import positive_data_acceptance
 
 from tests.service.conftest import client_for, make_settings, small_video, upload  # noqa: F401 (fixtures)
@@ -15,6 +16,9 @@ from tests.service.conftest import client_for, make_settings, small_video, uploa
 MAX_EXAMPLES = 25  # per operation
 # Excluded: "a schema-valid request is accepted". An upload is valid by its schema with any bytes
 # as the file, but only a decodable video is accepted, by design (422 with the reason).
+# The 3D view of an existing episode answers its documented 503 here, where the service runs
+# without the viewer; that answer is still checked against the schema.
+RUNS_WITHOUT_THE_VIEWER = "/api/v1/episodes/{episode_id}/view3d"
 
 
 @pytest.fixture
@@ -39,12 +43,14 @@ def test_generated_requests_never_fail_the_server_or_the_schema(service):
         operation = result.ok()
         operations += 1
 
+        excluded = [positive_data_acceptance] + ([not_a_server_error] if operation.path == RUNS_WITHOUT_THE_VIEWER else [])
+
         @given(operation.as_strategy())
         @settings(max_examples=MAX_EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck), database=None)
         def call(case):
             nonlocal cases
             cases += 1
-            case.call_and_validate(headers=headers, excluded_checks=[positive_data_acceptance])
+            case.call_and_validate(headers=headers, excluded_checks=excluded)
 
         call()
     print(f"\nschemathesis: {cases} cases over {operations} operations", file=sys.__stdout__)

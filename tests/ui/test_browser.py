@@ -12,6 +12,7 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import httpx
 import pytest
@@ -98,7 +99,16 @@ def _login(driver, base, token, path):
     driver.get(f"{base}{path}")
     driver.find_element(By.ID, "token").send_keys(token)
     driver.find_element(By.ID, "login").click()
-    wait_for(lambda: driver.current_url.endswith(path), 10, f"{path} after logging in")
+    _wait_for_page(driver, path, f"{path} after logging in")
+
+
+def _wait_for_page(driver, path, what):
+    """Waits until the browser shows the page at `path`, loaded.
+
+    The login page's own address ends in ?next=<path>: only the path itself shows the login went through.
+    """
+    wait_for(lambda: urlsplit(driver.current_url).path == path
+             and driver.execute_script("return document.readyState") == "complete", 10, what)
 
 
 def _click_pixel(driver, node, x, y, width, height):
@@ -126,7 +136,7 @@ def test_upload_review_and_decide_in_the_browser_and_in_the_3d_view(service, bro
     assert "/login" in d.current_url
     d.find_element(By.ID, "token").send_keys(token)
     d.find_element(By.ID, "login").click()
-    wait_for(lambda: d.current_url.endswith("/upload"), 10, "the upload page after logging in")
+    _wait_for_page(d, "/upload", "the upload page after logging in")
 
     d.find_element(By.ID, "file").send_keys(str(clip / "video.mp4"))
     d.find_element(By.ID, "task").send_keys("pick up the needle")
