@@ -56,10 +56,12 @@ def shaft_axis_from_mask(tool: np.ndarray, K: np.ndarray, radius: float = SHAFT_
         return None
     centre, along, half_width = ridge
     distal = _distal_direction(tool, centre, along, half_width)
+    tube_end_px = _tube_end(tool, centre, distal, half_width)
     # A shaft width short of the tube's end keeps the clevis out of the edge lines; a shaft
     # seen steeply, cut short by the border, may show too little tube for that margin.
     edges = next((e for margin in (2.0, 1.0)
-                  if (e := _edge_lines(tool, centre, along, half_width, distal, margin, near_hidden))), None)
+                  if (e := _edge_lines(tool, centre, along, half_width, distal, tube_end_px, margin, near_hidden))),
+                 None)
     if edges is None:
         return None
     (line_a, line_b), residual = edges
@@ -70,7 +72,6 @@ def shaft_axis_from_mask(tool: np.ndarray, K: np.ndarray, radius: float = SHAFT_
     # z_S points distally: from where the shaft enters the image towards the wrist.
     if np.dot(_project(point + 0.001 * direction, K) - _project(point, K), distal) < 0:
         direction = -direction
-    tube_end_px = _tube_end(tool, centre, distal, half_width)
     tube_end = _closest_point_on_axis(tube_end_px, K, point, direction)
     end_seen = near_hidden is None or not _hidden_ahead(near_hidden, tube_end_px, distal, half_width)
     return ShaftAxis(tube_end - (TUBE_END + NARROWING_PAST_END) * direction, direction, residual, end_seen)
@@ -101,11 +102,11 @@ def _ridge(tool: np.ndarray):
     return centre, axes[0], peak
 
 
-def _edge_lines(tool, centre, along, half_width, distal, margin: float = 2.0, near_hidden=None):
+def _edge_lines(tool, centre, along, half_width, distal, end, margin: float = 2.0, near_hidden=None):
     """Two image lines (a, b, c) with a x + b y + c = 0 along the shaft's silhouette.
 
     Only contour points of the shaft tube count: between where it enters and `margin` half
-    widths short of its distal end, away from the image border and from other instruments.
+    widths short of its distal end (pixel `end`), away from the image border and from other instruments.
     """
     contours, _ = cv2.findContours(tool.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     points = np.concatenate([c[:, 0, :] for c in contours]).astype(float)
@@ -118,7 +119,6 @@ def _edge_lines(tool, centre, along, half_width, distal, margin: float = 2.0, ne
     if near_hidden is not None:
         pixels = points.astype(int)
         inside &= ~near_hidden[pixels[:, 1], pixels[:, 0]]
-    end = _tube_end(tool, centre, distal, half_width)
     before_end = (points - end) @ distal < -margin * half_width
     points = points[inside & before_end & parallel]
     normal = np.array([-along[1], along[0]])
