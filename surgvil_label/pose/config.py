@@ -18,7 +18,7 @@ class FitConfig:
     dice_weight: float = 1.0
     temporal_weight: float = 0.05
     window: int = 8  # frames optimised together, coupled by the temporal term
-    iterations: int = 32  # Adam steps per window
+    iterations: int = 64  # Adam steps per window
     first_iterations: int = 60  # for the hypotheses kept on the first frame
     hypotheses_kept: int = 8  # refined fully; six times as many briefly
     crop_size: int = 64  # rendered wrist crop, pixels
@@ -27,12 +27,14 @@ class FitConfig:
     lr_translation_mm: float = 0.4
     lr_rotation: float = 0.01
     lr_joints: float = 0.03
+    winners_refresh: int = 4  # Adam steps between full renders; the others reuse each pixel's nearest geom
     min_tool_pixels: int = 150  # fewer observed tool pixels: the tool is absent
     low_confidence: float = 0.5
     device: str = "cpu"
 
     def __post_init__(self):
-        for name in ("window", "iterations", "first_iterations", "hypotheses_kept", "crop_size", "frame_downscale"):
+        for name in ("window", "iterations", "first_iterations", "hypotheses_kept", "crop_size", "frame_downscale",
+                     "winners_refresh"):
             if getattr(self, name) < 1:
                 raise ValueError(f"FitConfig.{name} must be >= 1, got {getattr(self, name)}")
         for name in ("ssim_weight", "dice_weight", "temporal_weight"):

@@ -59,10 +59,13 @@ def refine(instrument: Instrument, T0: torch.Tensor, joints0: torch.Tensor, targ
         {"params": [joints], "lr": config.lr_joints},
     ])
     scale = torch.tensor([config.lr_translation_mm * 1e-3] * 3 + [config.lr_rotation] * 3, device=T0.device, dtype=T0.dtype)
+    terms = None
     for step in range(iterations + 1):
         T = T0 @ Se3.exp(xi * scale).matrix()
         q = torch.maximum(torch.minimum(joints, high), low)
-        terms = loss_terms(instrument, T, q, targets, config, anchors)
+        # The all-pairs pass only now and then, and for the final scores.
+        fresh = terms is None or step % config.winners_refresh == 0 or step == iterations
+        terms = loss_terms(instrument, T, q, targets, config, anchors, None if fresh else terms)
         if step == iterations:
             break
         optimizer.zero_grad()
@@ -94,13 +97,17 @@ def _iou(rendered: torch.Tensor, observed: torch.Tensor) -> torch.Tensor:
     return (a & b).flatten(1).sum(1) / union.clamp(min=1)
 
 
-def loss_terms(instrument, T, q, targets: Targets, config: FitConfig, anchors) -> dict:
+def loss_terms(instrument, T, q, targets: Targets, config: FitConfig, anchors, previous: dict | None = None) -> dict:
+    """The loss and its parts; `previous`: the terms of a nearby configuration, whose renderings' winners are reused."""
     from surgvil_label.render import render
 
     size = targets.crop_mask.shape[-1]
-    crop = render(instrument, T, q, targets.crop_K, size, size, softness=config.softness, shade=config.ssim_weight > 0)
+    reuse = {} if previous is None else {v: previous[v].winners for v in ("crop", "frame")}
+    crop = render(instrument, T, q, targets.crop_K, size, size, softness=config.softness, shade=config.ssim_weight > 0,
+                  winners=reuse.get("crop"))
     h, w = targets.frame_mask.shape[-2:]
-    frame = render(instrument, T, q, targets.frame_K, h, w, softness=config.softness, shade=False)
+    frame = render(instrument, T, q, targets.frame_K, h, w, softness=config.softness, shade=False,
+                   winners=reuse.get("frame"))
     crop_seen, frame_seen = crop.mask * targets.crop_weight, frame.mask * targets.frame_weight
     dice = dice_loss(crop_seen, targets.crop_mask) + dice_loss(frame_seen, targets.frame_mask)
     loss = config.dice_weight * dice

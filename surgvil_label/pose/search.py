@@ -23,6 +23,7 @@ WRIST_STEPS = np.radians([-24.0, -12.0, 0.0, 12.0, 24.0])
 JAW_STEPS = np.radians([-20.0, -10.0, 0.0, 10.0, 20.0])
 ROLL_STEPS = np.radians([-12.0, 0.0, 12.0])
 GRID = np.array(list(itertools.product(ROLL_STEPS, WRIST_STEPS, WRIST_STEPS, JAW_STEPS)))
+CLOSED_JAW = np.radians(5.0)
 RERANKED = 8
 STEP_PENALTY = 0.005  # loss per squared radian of step: a 24 deg step costs 0.0009
 
@@ -48,8 +49,21 @@ def local_grid(T: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Te
     from surgvil_label.pose.frames import roll_about_shaft
 
     steps = torch.as_tensor(GRID, device=T.device, dtype=T.dtype)
+    steps = torch.cat([steps, _closing_steps(q)])
     T_grid = T @ roll_about_shaft(steps[:, 0])
     return T_grid, q + steps[:, 1:], steps
+
+
+def _closing_steps(q: torch.Tensor) -> torch.Tensor:
+    """Steps (2, 4) that close the jaw onto either blade, the wrist turned to that blade.
+
+    A blade the image does not show (turned behind the wrist, say) leaves the fit free to
+    swing it anywhere, often to a joint limit; tens of degrees away, no grid step brings
+    it back, but folding it onto the blade that is seen does.
+    """
+    jaw = q[2]
+    zero = torch.zeros_like(jaw)
+    return torch.stack([torch.stack([zero, zero, side * 0.5 * jaw, q.new_tensor(CLOSED_JAW) - jaw]) for side in (1.0, -1.0)])
 
 
 def search_around(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, coarse: Targets, fine: Targets,

@@ -6,6 +6,11 @@ candidate with the smallest signed distance, and the front-most geom the ray ent
 differentiable pass then recomputes only those per-pixel winners from their closed forms
 (t included) on gathered (N,) tensors. The result is the exact gradient of the values
 returned, at about 1/G of the cost of building the autograd graph over all pairs.
+
+An optimiser's small steps rarely change which geom is nearest a pixel: passing the
+winners of an earlier rendering back (`winners=`) skips the all-pairs pass and
+recomputes only theirs. Pixels whose winner has changed since then are slightly off
+(a distance to the second-nearest geom), so a loop should render afresh now and then.
 """
 
 from __future__ import annotations
@@ -39,10 +44,11 @@ class Rendering:
     depth: Tensor
     image: Tensor
     signed_distance: Tensor
+    winners: Winners
 
 
 @dataclass
-class _Winners:
+class Winners:
     """Per-pixel results of the all-pairs pass, flattened to (B*P,)."""
 
     distance: Tensor  # min over geoms of signed distance / t (metres per unit t)
@@ -62,6 +68,7 @@ def render(
     *,
     softness: float = 0.5,
     shade: bool = True,
+    winners: Winners | None = None,
 ) -> Rendering:
     """Renders the instrument in configurations (T_camera_shaft, joints) through K.
 
@@ -74,6 +81,8 @@ def render(
         height, width: size of the rendered window, pixels.
         softness: width of the mask's sigmoid edge, rendered pixels.
         shade: compute `image` (Lambert + Blinn-Phong, light at the camera centre).
+        winners: `Rendering.winners` of an earlier call of the same batch, window and
+            size, whose poses were close to these: reused instead of searching all geoms.
     Returns:
         A Rendering in T_camera_shaft's dtype and device, differentiable w.r.t.
         T_camera_shaft, joints and K.
@@ -86,13 +95,17 @@ def render(
     K_inv = torch.linalg.inv(K)
     rays = (K_inv @ pixel_grid(height, width, T_camera_shaft)).transpose(1, 2).reshape(B * P, 3)  # camera frame
     focal = 0.5 * (K[:, 0, 0] + K[:, 1, 1])
-    with torch.no_grad():
-        winners = _all_pairs(poses, K_inv, height, width, table)
+    fresh = winners is None
+    if fresh:
+        with torch.no_grad():
+            winners = _all_pairs(poses, K_inv, height, width, table)
+    elif winners.geom.shape != (B * P,):
+        raise ValueError(f"winners are of {winners.geom.shape[0]} pixels, this rendering has {B * P}")
     geom_frames = _geom_frames(poses)
 
     pixel_scale = focal.repeat_interleave(P) / rays[:, 2]  # pixels per metre at t = 1
     needs_grad = torch.is_grad_enabled() and any(x.requires_grad for x in (T_camera_shaft, joints, K))
-    if needs_grad:
+    if needs_grad or not fresh:
         distance = _recompute_distance(geom_frames, rays, winners, table)
     else:
         distance = winners.distance
@@ -103,11 +116,12 @@ def render(
         depth=depth.reshape(B, height, width),
         image=image.reshape(B, height, width, 3).permute(0, 3, 1, 2),
         signed_distance=signed,
+        winners=winners,
     )
 
 
-def _all_pairs(poses: Tensor, K_inv: Tensor, height: int, width: int, table: GeomTable) -> _Winners:
-    """Every ray against every geom, without autograd; see _Winners."""
+def _all_pairs(poses: Tensor, K_inv: Tensor, height: int, width: int, table: GeomTable) -> Winners:
+    """Every ray against every geom, without autograd; see Winners."""
     R_t = poses[..., :3, :3].transpose(-1, -2)
     origins = -(R_t @ poses[..., :3, 3:])[..., 0]  # (B, G, 3) camera centre, geom frame
     M = R_t @ K_inv[:, None]  # (B, G, 3, 3): pixel [u, v, 1] -> geom-frame direction
@@ -130,7 +144,7 @@ def _all_pairs(poses: Tensor, K_inv: Tensor, height: int, width: int, table: Geo
         distance, candidate = _min_candidate([primitive.sdf(along(o, t, d), size).div_(t) for t in ts])
         best = _merge(best, distance, candidate, entry, part.start)
     distance, geom, candidate, first, front = best
-    return _Winners(
+    return Winners(
         distance=distance.reshape(-1),
         geom=geom.reshape(-1),
         candidate=candidate.reshape(-1),
@@ -196,7 +210,7 @@ def _geom_frames(poses: Tensor) -> Tensor:
     return torch.cat([R.flatten(2), origin], dim=2).flatten(0, 1)
 
 
-def _recompute_distance(geom_frames: Tensor, rays: Tensor, winners: _Winners, table: GeomTable) -> Tensor:
+def _recompute_distance(geom_frames: Tensor, rays: Tensor, winners: Winners, table: GeomTable) -> Tensor:
     """(B*P,) signed distance / t of each pixel's winning geom and candidate, with autograd."""
     pixels_all, values_all = [], []
     kind_of_pixel = table.kind[winners.geom]
@@ -212,7 +226,7 @@ def _recompute_distance(geom_frames: Tensor, rays: Tensor, winners: _Winners, ta
     return values.new_zeros(rays.shape[0]).index_copy(0, torch.cat(pixels_all), values)
 
 
-def _surfaces(geom_frames: Tensor, rays: Tensor, winners: _Winners, table: GeomTable, shade: bool):
+def _surfaces(geom_frames: Tensor, rays: Tensor, winners: Winners, table: GeomTable, shade: bool):
     """(B*P,) depth and (B*P, 3) colour of each pixel's front-most geom; 0 where none."""
     pixels_all, depths, colours = [], [], []
     kind_of_pixel = table.kind[winners.front]
@@ -222,12 +236,16 @@ def _surfaces(geom_frames: Tensor, rays: Tensor, winners: _Winners, table: GeomT
         geoms = winners.front[pixels]
         o, d, dd, size, R, ray = _local_rays(geom_frames, rays, pixels, geoms, table)
         _, t = primitive.trace(o, d, dd, size)
-        depths.append(t * ray[:, 2])
+        # With reused winners a ray may have moved off its front geom since: no surface there.
+        still = torch.isfinite(t)
+        t = torch.where(still, t, torch.ones_like(t))
+        depths.append(torch.where(still, t * ray[:, 2], 0.0))
         pixels_all.append(pixels)
         if shade:
             n = primitive.normal(along(o, t, d), size)
             normal = torch.stack([R[:, 3 * i] * n[0] + R[:, 3 * i + 1] * n[1] + R[:, 3 * i + 2] * n[2] for i in range(3)], 1)
-            colours.append(shade_hits(normal, ray, table.rgb[geoms], table.specular[geoms], table.exponent[geoms]))
+            colour = shade_hits(normal, ray, table.rgb[geoms], table.specular[geoms], table.exponent[geoms])
+            colours.append(torch.where(still[:, None], colour, 0.0))
     pixels = torch.cat(pixels_all)
     n = rays.shape[0]
     depth = rays.new_zeros(n).index_copy(0, pixels, torch.cat(depths))

@@ -161,3 +161,30 @@ def test_cuda_matches_cpu():
     for name in ("mask", "depth", "image", "signed_distance"):
         assert getattr(gpu, name).device.type == "cuda"
         torch.testing.assert_close(getattr(gpu, name).cpu(), getattr(cpu, name), atol=1e-4, rtol=1e-4)
+
+
+def test_reused_winners_render_the_same_pose_exactly_and_a_nearby_one_closely():
+    instrument = load_instrument("lnd")
+    T, joints = pose()
+    first = render(instrument, T, joints, K_FULL, H, W)
+    again = render(instrument, T, joints, K_FULL, H, W, winners=first.winners)
+    for name in ("mask", "depth", "image", "signed_distance"):
+        torch.testing.assert_close(getattr(again, name), getattr(first, name), atol=1e-4, rtol=1e-4)
+    # A small step of the pose and the joints: the stale winners change only a few edge pixels.
+    moved_T = T.clone()
+    moved_T[:, :3, 3] += torch.tensor([0.0003, -0.0002, 0.0005])
+    moved_joints = joints + 0.03
+    fresh = render(instrument, moved_T, moved_joints, K_FULL, H, W)
+    reused = render(instrument, moved_T, moved_joints, K_FULL, H, W, winners=first.winners)
+    assert not torch.equal(fresh.mask, first.mask)
+    assert (reused.mask - fresh.mask).abs().mean() < 0.02 * fresh.mask.mean()
+    hard_fresh, hard_reused = fresh.mask > 0.5, reused.mask > 0.5
+    assert (hard_fresh & hard_reused).sum() / (hard_fresh | hard_reused).sum() > 0.97
+
+
+def test_reused_winners_must_be_of_the_same_rendering_size():
+    instrument = load_instrument("lnd")
+    T, joints = pose()
+    first = render(instrument, T, joints, K_FULL, H, W)
+    with pytest.raises(ValueError, match="winners are of"):
+        render(instrument, T, joints, K_FULL, H // 2, W, winners=first.winners)

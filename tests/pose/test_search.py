@@ -1,0 +1,51 @@
+"""The local search of tracking: a blade swung far off, where the image does not hold it, folds back."""
+
+import json
+import math
+
+import cv2
+import pytest
+import torch
+
+from surgvil_label.instruments import load_instrument
+from surgvil_label.pose import search
+from surgvil_label.pose.config import FitConfig
+from surgvil_label.pose.episode import load_camera
+from surgvil_label.pose.targets import FrameViews, build_targets, frame_intrinsics
+from surgvil_label.video import read_frames
+
+
+@pytest.fixture(scope="module")
+def episode(synth_episode):
+    # The scissors with a nearly closed jaw (2 deg) at a yaw of 22 deg.
+    return synth_episode(instrument="mcs", frames=8, width=960, height=540, seed=21)
+
+
+def searched_joints(episode, swing_deg: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The search's joints from the truth with one blade kept and the other swung open by 2 x swing."""
+    gt = json.loads((episode / "gt.json").read_text())["frames"][0]
+    instrument, camera, config = load_instrument("mcs"), load_camera(episode / "camera.json"), FitConfig()
+    view = FrameViews(0, next(iter(read_frames(episode / "video.mp4"))),
+                      cv2.imread(str(episode / "masks" / "000000.png"), cv2.IMREAD_GRAYSCALE) == 1, config.frame_downscale)
+    T = torch.tensor(gt["T_camera_shaft"], dtype=torch.float32)
+    q_true = torch.tensor([gt["joints"][k] for k in ("pitch", "yaw", "jaw")], dtype=torch.float32)
+    swing = math.radians(swing_deg)
+    q = q_true + torch.tensor([0.0, swing, 2 * swing])  # blade yaw - jaw/2 stays where it is
+    tool = instrument.tool_pose(T[None], q[None]).numpy()
+    K = frame_intrinsics(camera, config.frame_downscale)
+    coarse, fine = (build_targets([view], tool, camera, K, size, "cpu") for size in (config.crop_size // 2, config.crop_size))
+    _, found = search.search_around(instrument, T, q, coarse, fine, config)
+    return found, q_true
+
+
+@pytest.mark.parametrize("swing_deg", [25.0, 35.0])
+def test_a_blade_swung_open_folds_back_onto_the_one_seen(episode, swing_deg):
+    found, truth = searched_joints(episode, swing_deg)
+    assert math.degrees(abs(found[2] - truth[2])) < 8  # jaw
+    assert math.degrees(abs(found[1] - truth[1])) < 5  # yaw
+
+
+def test_without_the_closing_steps_the_grid_cannot_reach_it(episode, monkeypatch):
+    monkeypatch.setattr(search, "_closing_steps", lambda q: q.new_zeros(0, 4))
+    found, truth = searched_joints(episode, 35.0)
+    assert math.degrees(found[2] - truth[2]) > 30
