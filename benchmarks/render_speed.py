@@ -8,7 +8,8 @@ mask.mean(). The instrument sits 8 cm in front of the camera and the window is a
 around its wrist, as the fitting renders it. Then the two views one pose-fitting step
 renders (surgvil_label/pose/optimize.py): B=8 wrist crops of 64x64, unshaded and shaded
 (backward through mask, and image when shaded), and B=8 whole frames downscaled 16x to
-60x33 (unshaded).
+60x33 (unshaded); each fresh, and with the winners of an earlier render reused (`winners=`),
+as three of every four fitting steps render.
 """
 
 import argparse
@@ -61,18 +62,22 @@ def fitting_cases(box: torch.Tensor):
 
 def print_fitting_cases(box: torch.Tensor, repeats: int) -> None:
     print(f"\nfitting views, B={FIT_BATCH}: forward + backward ms (mask.mean(), + image.mean() when shaded)")
+    print(f"{'instrument':10s} {'view':22s} {'fresh':>8s} {'reused':>8s}")
     T, joints = configurations(FIT_BATCH)
     T.requires_grad_(True)
     joints.requires_grad_(True)
     for name in ("lnd", "mcs"):
         instrument = load_instrument(name)
         for label, K, height, width, shade in fitting_cases(box):
+            with torch.no_grad():
+                winners = render(instrument, T, joints, K, height, width, softness=0.7, shade=False).winners
 
-            def forward_backward():
-                out = render(instrument, T, joints, K, height, width, softness=0.7, shade=shade)
+            def forward_backward(reuse=None):
+                out = render(instrument, T, joints, K, height, width, softness=0.7, shade=shade, winners=reuse)
                 (out.mask.mean() + out.image.mean()).backward() if shade else out.mask.mean().backward()
 
-            print(f"{name:10s} {label:22s} {median_ms(forward_backward, repeats):8.1f}")
+            fresh, reused = median_ms(forward_backward, repeats), median_ms(lambda: forward_backward(winners), repeats)
+            print(f"{name:10s} {label:22s} {fresh:8.1f} {reused:8.1f}")
 
 
 def main() -> None:
