@@ -45,7 +45,7 @@ def crop_dice(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, targets:
 
 def local_grid(T: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Configurations around one (T_camera_shaft (4, 4), joints (3,)) and their steps (N, 4):
-    roll, pitch, yaw, jaw, radians."""
+    roll, pitch, yaw, jaw, radians; the grid's, then the two that close the jaw."""
     from surgvil_label.pose.frames import roll_about_shaft
 
     steps = torch.as_tensor(GRID, device=T.device, dtype=T.dtype)

@@ -38,6 +38,7 @@ class Rendering:
         when rendered with shade=False).
     signed_distance: (B, H, W) min over geoms of the ray-to-geom signed distance in
         rendered pixels, negative inside the silhouette.
+    winners: which geom each pixel's values come from (no autograd), for `render(winners=)`.
     """
 
     mask: Tensor
