@@ -3,8 +3,8 @@
     python benchmarks/pose_accuracy.py [--episodes 2] [--frames 60] [--device cpu]
                                        [--tools 1,2] [--masks true|predicted]
 
-Seeds 700000-700999 are held out: no development or calibration run uses them
-(calibration uses 900000-900999). With `--tools 2` (or 3) the other instruments cross
+Seeds 700000-700999 are held out: settings are chosen on development seeds 600000-600999
+and calibrated on 900000-900999. With `--tools 2` (or 3) the other instruments cross
 and occlude the primary one: the masks of every instrument go through the instances
 stage, with the target given as a click on the primary instrument in the first frame,
 as a user would, and the fit sees the target alone. The primary tool's motion does not

@@ -23,7 +23,11 @@ class FitConfig:
     hypotheses_kept: int = 8  # refined fully; six times as many briefly
     crop_size: int = 64  # rendered wrist crop, pixels
     frame_downscale: int = 16  # the whole-frame view, 1/16 of the video's size
-    softness: float = 0.7  # soft silhouette edge, rendered pixels
+    # Soft silhouette edge, rendered pixels. Sharp: with 0.7 the Dice optimum itself sat a
+    # degree off the true shaft axis (the soft edge blurs the thin shaft and jaws), and the
+    # median rotation error was 2.9 deg on development episodes against 1.1 with 0.25;
+    # 0.15 narrows the basins too far (1.9).
+    softness: float = 0.25
     lr_translation_mm: float = 0.4
     lr_rotation: float = 0.01
     lr_joints: float = 0.03

@@ -23,6 +23,10 @@ WRIST_STEPS = np.radians([-24.0, -12.0, 0.0, 12.0, 24.0])
 JAW_STEPS = np.radians([-20.0, -10.0, 0.0, 10.0, 20.0])
 ROLL_STEPS = np.radians([-12.0, 0.0, 12.0])
 GRID = np.array(list(itertools.product(ROLL_STEPS, WRIST_STEPS, WRIST_STEPS, JAW_STEPS)))
+# Most frames move less than one step of the grid: its inner part (81 of 375) is scored
+# first, the outer ring only where the inner part's best lies on its edge.
+INNER_REACH = np.radians([12.0, 12.0, 12.0, 10.0]) + 1e-9
+INNER = np.all(np.abs(GRID) <= INNER_REACH, axis=1)
 CLOSED_JAW = np.radians(5.0)
 RERANKED = 8
 STEP_PENALTY = 0.005  # loss per squared radian of step: a 24 deg step costs 0.0009
@@ -43,15 +47,17 @@ def crop_dice(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, targets:
     return torch.cat(scores)
 
 
-def local_grid(T: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def local_grid(T: torch.Tensor, q: torch.Tensor, grid: np.ndarray = GRID) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Configurations around one (T_camera_shaft (4, 4), joints (3,)) and their steps (N, 4):
     roll, pitch, yaw, jaw, radians; the grid's, then the two that close the jaw."""
+    steps = torch.cat([torch.as_tensor(grid, device=T.device, dtype=T.dtype), _closing_steps(q)])
+    return *_stepped(T, q, steps), steps
+
+
+def _stepped(T: torch.Tensor, q: torch.Tensor, steps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     from surgvil_label.pose.frames import roll_about_shaft
 
-    steps = torch.as_tensor(GRID, device=T.device, dtype=T.dtype)
-    steps = torch.cat([steps, _closing_steps(q)])
-    T_grid = T @ roll_about_shaft(steps[:, 0])
-    return T_grid, q + steps[:, 1:], steps
+    return T @ roll_about_shaft(steps[:, 0]), q + steps[:, 1:]
 
 
 def _closing_steps(q: torch.Tensor) -> torch.Tensor:
@@ -70,19 +76,41 @@ def search_around(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, coar
                   config: FitConfig) -> tuple[torch.Tensor, torch.Tensor]:
     """The best configuration among the grid around (T, q), joints within limits.
 
-    Coarse-crop Dice ranks the grid; the silhouette cannot tell a wrist turned towards the
+    Coarse-crop Dice ranks the grid, its inner part first and the outer ring only for a
+    fast gesture (the inner best on the inner edge); the silhouette cannot tell a wrist turned towards the
     camera from one turned away, so the best few are ranked again by the full loss
     (Dice and shading SSIM) in the fine crop.
     """
-    T_grid, q_grid, steps = local_grid(T, q)
+    T_grid, q_grid, steps = local_grid(T, q, GRID[INNER])
+    scores = _grid_scores(instrument, T_grid, q_grid, steps, coarse, config)
+    best = int(torch.argmin(scores))
+    if best < INNER.sum() and _on_edge(steps[best]):  # not one of the closing steps
+        outer = torch.as_tensor(GRID[~INNER], device=T.device, dtype=T.dtype)
+        T_outer, q_outer = _stepped(T, q, outer)
+        T_grid, q_grid, steps = torch.cat([T_grid, T_outer]), torch.cat([q_grid, q_outer]), torch.cat([steps, outer])
+        scores = torch.cat([scores, _grid_scores(instrument, T_outer, q_outer, outer, coarse, config)])
     q_grid = instrument.clamp_joints(q_grid)
-    # Where the image cannot tell the steps apart (jaws hidden behind the wrist, say), the
-    # smallest motion wins instead of whichever step the grid lists first.
-    smallest_motion = STEP_PENALTY * steps.square().sum(1)
-    best = torch.argsort(crop_dice(instrument, T_grid, q_grid, coarse, config) + smallest_motion)[:RERANKED]
-    loss = frame_loss(instrument, T_grid[best], q_grid[best], fine, config) + smallest_motion[best]
+    best = torch.argsort(scores)[:RERANKED]
+    loss = frame_loss(instrument, T_grid[best], q_grid[best], fine, config) + _smallest_motion(steps[best])
     k = best[int(torch.argmin(loss))]
     return T_grid[k], q_grid[k]
+
+
+def _grid_scores(instrument, T, q, steps, coarse: Targets, config: FitConfig) -> torch.Tensor:
+    """Coarse-crop 1 - Dice plus the motion penalty of each step."""
+    return crop_dice(instrument, T, instrument.clamp_joints(q), coarse, config) + _smallest_motion(steps)
+
+
+def _smallest_motion(steps: torch.Tensor) -> torch.Tensor:
+    # Where the image cannot tell the steps apart (jaws hidden behind the wrist, say), the
+    # smallest motion wins instead of whichever step the grid lists first.
+    return STEP_PENALTY * steps.square().sum(1)
+
+
+def _on_edge(step: torch.Tensor) -> bool:
+    """Whether a step of the inner grid reaches its edge in a wrist joint or the jaw (roll has no outer ring)."""
+    reach = torch.as_tensor(INNER_REACH[1:], dtype=step.dtype, device=step.device) - 1e-6
+    return bool((step[1:].abs() >= reach).any())
 
 
 def frame_loss(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, targets: Targets, config: FitConfig) -> torch.Tensor:

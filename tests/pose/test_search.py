@@ -1,4 +1,5 @@
-"""The local search of tracking: a blade swung far off, where the image does not hold it, folds back."""
+"""The local search of tracking: a blade swung far off, where the image does not hold it, folds back;
+a wrist turned past the inner grid is reached by its outer ring."""
 
 import json
 import math
@@ -21,16 +22,15 @@ def episode(synth_episode):
     return synth_episode(instrument="mcs", frames=8, width=960, height=540, seed=21)
 
 
-def searched_joints(episode, swing_deg: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """The search's joints from the truth with one blade kept and the other swung open by 2 x swing."""
+def searched_joints(episode, offset_deg: tuple[float, float, float]) -> tuple[torch.Tensor, torch.Tensor]:
+    """The search's joints and the truth, the search started from the truth's joints moved by offset (pitch, yaw, jaw)."""
     gt = json.loads((episode / "gt.json").read_text())["frames"][0]
     instrument, camera, config = load_instrument("mcs"), load_camera(episode / "camera.json"), FitConfig()
     view = FrameViews(0, next(iter(read_frames(episode / "video.mp4"))),
                       cv2.imread(str(episode / "masks" / "000000.png"), cv2.IMREAD_GRAYSCALE) == 1, config.frame_downscale)
     T = torch.tensor(gt["T_camera_shaft"], dtype=torch.float32)
     q_true = torch.tensor([gt["joints"][k] for k in ("pitch", "yaw", "jaw")], dtype=torch.float32)
-    swing = math.radians(swing_deg)
-    q = q_true + torch.tensor([0.0, swing, 2 * swing])  # blade yaw - jaw/2 stays where it is
+    q = q_true + torch.tensor([math.radians(d) for d in offset_deg])
     tool = instrument.tool_pose(T[None], q[None]).numpy()
     K = frame_intrinsics(camera, config.frame_downscale)
     coarse, fine = (build_targets([view], tool, camera, K, size, "cpu") for size in (config.crop_size // 2, config.crop_size))
@@ -40,12 +40,23 @@ def searched_joints(episode, swing_deg: float) -> tuple[torch.Tensor, torch.Tens
 
 @pytest.mark.parametrize("swing_deg", [25.0, 35.0])
 def test_a_blade_swung_open_folds_back_onto_the_one_seen(episode, swing_deg):
-    found, truth = searched_joints(episode, swing_deg)
+    found, truth = searched_joints(episode, (0.0, swing_deg, 2 * swing_deg))  # one blade kept: yaw - jaw / 2
     assert math.degrees(abs(found[2] - truth[2])) < 8  # jaw
     assert math.degrees(abs(found[1] - truth[1])) < 5  # yaw
 
 
 def test_without_the_closing_steps_the_grid_cannot_reach_it(episode, monkeypatch):
     monkeypatch.setattr(search, "_closing_steps", lambda q: q.new_zeros(0, 4))
-    found, truth = searched_joints(episode, 35.0)
+    found, truth = searched_joints(episode, (0.0, 35.0, 70.0))
     assert math.degrees(found[2] - truth[2]) > 30
+
+
+def test_a_wrist_turned_past_the_inner_grid_is_reached(episode):
+    found, truth = searched_joints(episode, (-24.0, 0.0, 0.0))
+    assert math.degrees(abs(found[0] - truth[0])) < 5  # pitch
+
+
+def test_without_the_outer_ring_it_is_not(episode, monkeypatch):
+    monkeypatch.setattr(search, "_on_edge", lambda step: False)
+    found, truth = searched_joints(episode, (-24.0, 0.0, 0.0))
+    assert math.degrees(abs(found[0] - truth[0])) > 8
