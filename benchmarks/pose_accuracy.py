@@ -78,9 +78,11 @@ def run(tools: int, args) -> tuple[dict, float, int]:
                                   config=FitConfig(device=args.device))
                 seconds += time.perf_counter() - started
                 frames += len(poses["frames"])
-                for key, values in pose_errors(poses, json.loads((episode / "gt.json").read_text())).items():
+                episode_errors = pose_errors(poses, json.loads((episode / "gt.json").read_text()))
+                for key, values in episode_errors.items():
                     errors.setdefault(key, []).append(values)
-                print(f"  {instrument} seed {seed}, {tools} tools: {len(poses['frames'])} frames fitted", flush=True)
+                print(f"  {instrument} seed {seed}, {tools} tools: {len(poses['frames'])} frames fitted, median rotation "
+                      f"{np.median(episode_errors['rotation_deg']):.2f} deg", flush=True)
     return errors, seconds, frames
 
 

@@ -21,11 +21,13 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from surgvil_label.instruments import load_instrument
+from surgvil_label.pose.config import FitConfig
 from surgvil_label.render import crop_intrinsics, render
 
 BATCHES = (1, 8)
 SIZES = (64, 96, 128, 256)
 FIT_BATCH, CROP_SIZE, FRAME_SIZE = 8, 64, (33, 60)  # FitConfig defaults on a 960x540 video
+FIT_SOFTNESS = FitConfig().softness
 FULL_K = torch.tensor([[816.0, 0.0, 479.5], [0.0, 816.0, 269.5], [0.0, 0.0, 1.0]])
 
 
@@ -70,10 +72,10 @@ def print_fitting_cases(box: torch.Tensor, repeats: int) -> None:
         instrument = load_instrument(name)
         for label, K, height, width, shade in fitting_cases(box):
             with torch.no_grad():
-                winners = render(instrument, T, joints, K, height, width, softness=0.7, shade=False).winners
+                winners = render(instrument, T, joints, K, height, width, softness=FIT_SOFTNESS, shade=False).winners
 
             def forward_backward(reuse=None):
-                out = render(instrument, T, joints, K, height, width, softness=0.7, shade=shade, winners=reuse)
+                out = render(instrument, T, joints, K, height, width, softness=FIT_SOFTNESS, shade=shade, winners=reuse)
                 (out.mask.mean() + out.image.mean()).backward() if shade else out.mask.mean().backward()
 
             fresh, reused = median_ms(forward_backward, repeats), median_ms(lambda: forward_backward(winners), repeats)
