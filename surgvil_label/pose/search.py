@@ -47,9 +47,10 @@ def crop_dice(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, targets:
     return torch.cat(scores)
 
 
-def local_grid(T: torch.Tensor, q: torch.Tensor, grid: np.ndarray = GRID) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def local_grid(T: torch.Tensor, q: torch.Tensor,
+               grid: np.ndarray = GRID) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Configurations around one (T_camera_shaft (4, 4), joints (3,)) and their steps (N, 4):
-    roll, pitch, yaw, jaw, radians; the grid's, then the two that close the jaw."""
+    roll, pitch, yaw, jaw, radians; the grid's (`grid`, steps (G, 4)), then the two that close the jaw."""
     steps = torch.cat([torch.as_tensor(grid, device=T.device, dtype=T.dtype), _closing_steps(q)])
     return *_stepped(T, q, steps), steps
 
@@ -77,9 +78,9 @@ def search_around(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, coar
     """The best configuration among the grid around (T, q), joints within limits.
 
     Coarse-crop Dice ranks the grid, its inner part first and the outer ring only for a
-    fast gesture (the inner best on the inner edge); the silhouette cannot tell a wrist turned towards the
-    camera from one turned away, so the best few are ranked again by the full loss
-    (Dice and shading SSIM) in the fine crop.
+    fast gesture (the inner best on the inner edge). The silhouette cannot tell a wrist
+    turned towards the camera from one turned away, so the best few are ranked again by
+    the full loss (Dice and shading SSIM) in the fine crop.
     """
     T_grid, q_grid, steps = local_grid(T, q, GRID[INNER])
     scores = _grid_scores(instrument, T_grid, q_grid, steps, coarse, config)
