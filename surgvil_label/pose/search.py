@@ -83,14 +83,15 @@ def search_around(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, coar
     the full loss (Dice and shading SSIM) in the fine crop.
     """
     T_grid, q_grid, steps = local_grid(T, q, GRID[INNER])
+    q_grid = instrument.clamp_joints(q_grid)
     scores = _grid_scores(instrument, T_grid, q_grid, steps, coarse, config)
     best = int(torch.argmin(scores))
     if best < INNER.sum() and _on_edge(steps[best]):  # not one of the closing steps
         outer = torch.as_tensor(GRID[~INNER], device=T.device, dtype=T.dtype)
         T_outer, q_outer = _stepped(T, q, outer)
+        q_outer = instrument.clamp_joints(q_outer)
         T_grid, q_grid, steps = torch.cat([T_grid, T_outer]), torch.cat([q_grid, q_outer]), torch.cat([steps, outer])
         scores = torch.cat([scores, _grid_scores(instrument, T_outer, q_outer, outer, coarse, config)])
-    q_grid = instrument.clamp_joints(q_grid)
     best = torch.argsort(scores)[:RERANKED]
     loss = frame_loss(instrument, T_grid[best], q_grid[best], fine, config) + _smallest_motion(steps[best])
     k = best[int(torch.argmin(loss))]
@@ -99,7 +100,7 @@ def search_around(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, coar
 
 def _grid_scores(instrument, T, q, steps, coarse: Targets, config: FitConfig) -> torch.Tensor:
     """Coarse-crop 1 - Dice plus the motion penalty of each step."""
-    return crop_dice(instrument, T, instrument.clamp_joints(q), coarse, config) + _smallest_motion(steps)
+    return crop_dice(instrument, T, q, coarse, config) + _smallest_motion(steps)
 
 
 def _smallest_motion(steps: torch.Tensor) -> torch.Tensor:
