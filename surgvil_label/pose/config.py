@@ -28,6 +28,11 @@ class FitConfig:
     # median rotation error was 2.9 deg on development episodes against 1.1 with 0.25;
     # 0.15 narrows the basins too far (1.9).
     softness: float = 0.25
+    # Only pixels this near the silhouette's edge (rendered pixels) are recomputed with
+    # gradient: farther ones are saturated (beyond 3 pixels at softness 0.25), and the rest
+    # is margin for the steps taken between full renders. A 6-pixel band cost development
+    # episodes accuracy (median rotation 1.21 -> 1.55 deg), for a step 10 % cheaper.
+    band_px: float = 12.0
     lr_translation_mm: float = 0.4
     lr_rotation: float = 0.01
     lr_joints: float = 0.03
@@ -44,5 +49,7 @@ class FitConfig:
         for name in ("ssim_weight", "dice_weight", "temporal_weight"):
             if not getattr(self, name) >= 0 or math.isinf(getattr(self, name)):
                 raise ValueError(f"FitConfig.{name} must be a finite weight >= 0, got {getattr(self, name)}")
+        if not self.band_px > 0:
+            raise ValueError(f"FitConfig.band_px must be > 0 pixels, got {self.band_px}")
         if self.softness <= 0:
             raise ValueError(f"FitConfig.softness must be > 0 pixels, got {self.softness}")

@@ -104,10 +104,10 @@ def loss_terms(instrument, T, q, targets: Targets, config: FitConfig, anchors, p
     size = targets.crop_mask.shape[-1]
     reuse = {} if previous is None else {v: previous[v].winners for v in ("crop", "frame")}
     crop = render(instrument, T, q, targets.crop_K, size, size, softness=config.softness, shade=config.ssim_weight > 0,
-                  winners=reuse.get("crop"))
+                  depth=False, winners=reuse.get("crop"), band=config.band_px)
     h, w = targets.frame_mask.shape[-2:]
-    frame = render(instrument, T, q, targets.frame_K, h, w, softness=config.softness, shade=False,
-                   winners=reuse.get("frame"))
+    frame = render(instrument, T, q, targets.frame_K, h, w, softness=config.softness, shade=False, depth=False,
+                   winners=reuse.get("frame"), band=config.band_px)
     crop_seen, frame_seen = crop.mask * targets.crop_weight, frame.mask * targets.frame_weight
     dice = dice_loss(crop_seen, targets.crop_mask) + dice_loss(frame_seen, targets.frame_mask)
     loss = config.dice_weight * dice

@@ -42,7 +42,7 @@ def crop_dice(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, targets:
     with torch.no_grad():
         for i in range(0, len(T), CHUNK):
             crop = render(instrument, T[i : i + CHUNK], q[i : i + CHUNK], targets.crop_K[0], size, size,
-                          softness=config.softness, shade=False)
+                          softness=config.softness, shade=False, depth=False)
             scores.append(dice_loss(crop.mask * targets.crop_weight[:1], targets.crop_mask[:1].expand_as(crop.mask)))
     return torch.cat(scores)
 

@@ -33,7 +33,7 @@ class Rendering:
 
     mask: (B, H, W) soft silhouette in [0, 1], sigmoid(-signed_distance / softness).
     depth: (B, H, W) camera-frame z (metres) of the first surface hit; 0 where the ray
-        misses every geom.
+        misses every geom; None when rendered with depth=False and shade=False.
     image: (B, 3, H, W) shaded colour in [0, 1]; 0 where no geom is hit (and everywhere
         when rendered with shade=False).
     signed_distance: (B, H, W) min over geoms of the ray-to-geom signed distance in
@@ -42,7 +42,7 @@ class Rendering:
     """
 
     mask: Tensor
-    depth: Tensor
+    depth: Tensor | None
     image: Tensor
     signed_distance: Tensor
     winners: Winners
@@ -69,7 +69,9 @@ def render(
     *,
     softness: float = 0.5,
     shade: bool = True,
+    depth: bool = True,
     winners: Winners | None = None,
+    band: float | None = None,
 ) -> Rendering:
     """Renders the instrument in configurations (T_camera_shaft, joints) through K.
 
@@ -82,8 +84,13 @@ def render(
         height, width: size of the rendered window, pixels.
         softness: width of the mask's sigmoid edge, rendered pixels.
         shade: compute `image` (Lambert + Blinn-Phong, light at the camera centre).
+        depth: compute `depth` (it comes with shading anyway); without either, no surface is traced.
         winners: `Rendering.winners` of an earlier call of the same batch, window and
             size, whose poses were close to these: reused instead of searching all geoms.
+        band: recompute, with gradient, only the pixels within this many rendered pixels
+            of the winners' silhouette edge. Farther pixels keep the winners' distance,
+            without gradient: their mask is saturated (0 or 1 to within
+            sigmoid(-band / softness)) unless the poses have moved that far since.
     Returns:
         A Rendering in T_camera_shaft's dtype and device, differentiable w.r.t.
         T_camera_shaft, joints and K.
@@ -107,14 +114,18 @@ def render(
     pixel_scale = focal.repeat_interleave(P) / rays[:, 2]  # pixels per metre at t = 1
     needs_grad = torch.is_grad_enabled() and any(x.requires_grad for x in (T_camera_shaft, joints, K))
     if needs_grad or not fresh:
-        distance = _recompute_distance(geom_frames, rays, winners, table)
+        near = None if band is None else (winners.distance * pixel_scale).abs() < band
+        distance = _recompute_distance(geom_frames, rays, winners, table, near)
     else:
         distance = winners.distance
     signed = (distance * pixel_scale).reshape(B, height, width)
-    depth, image = _surfaces(geom_frames, rays, winners, table, shade)
+    surface, image = None, rays.new_zeros(B * P, 3)
+    if shade or depth:
+        surface, image = _surfaces(geom_frames, rays, winners, table, shade)
+        surface = surface.reshape(B, height, width)
     return Rendering(
         mask=torch.sigmoid(-signed / softness),
-        depth=depth.reshape(B, height, width),
+        depth=surface,
         image=image.reshape(B, height, width, 3).permute(0, 3, 1, 2),
         signed_distance=signed,
         winners=winners,
@@ -211,20 +222,24 @@ def _geom_frames(poses: Tensor) -> Tensor:
     return torch.cat([R.flatten(2), origin], dim=2).flatten(0, 1)
 
 
-def _recompute_distance(geom_frames: Tensor, rays: Tensor, winners: Winners, table: GeomTable) -> Tensor:
-    """(B*P,) signed distance / t of each pixel's winning geom and candidate, with autograd."""
+def _recompute_distance(geom_frames: Tensor, rays: Tensor, winners: Winners, table: GeomTable,
+                        near: Tensor | None = None) -> Tensor:
+    """(B*P,) signed distance / t of each pixel's winning geom and candidate, with autograd;
+    only where `near` (B*P,) bool, if given, the winners' distance elsewhere."""
     pixels_all, values_all = [], []
     kind_of_pixel = table.kind[winners.geom]
     for kind, _ in table.groups:
         primitive = PRIMITIVES[kind]
-        pixels = torch.nonzero(kind_of_pixel == KIND_ORDER.index(kind))[:, 0]
+        chosen = kind_of_pixel == KIND_ORDER.index(kind)
+        pixels = torch.nonzero(chosen if near is None else chosen & near)[:, 0]
         o, d, dd, size, _, _ = _local_rays(geom_frames, rays, pixels, winners.geom[pixels], table)
         ts, _ = primitive.trace(o, d, dd, size)
         t = torch.stack(ts, 1).gather(1, winners.candidate[pixels, None])[:, 0]
         values_all.append(primitive.sdf(along(o, t, d), size) / t)
         pixels_all.append(pixels)
     values = torch.cat(values_all)
-    return values.new_zeros(rays.shape[0]).index_copy(0, torch.cat(pixels_all), values)
+    base = values.new_zeros(rays.shape[0]) if near is None else winners.distance.to(values.dtype)
+    return base.index_copy(0, torch.cat(pixels_all), values)
 
 
 def _surfaces(geom_frames: Tensor, rays: Tensor, winners: Winners, table: GeomTable, shade: bool):

@@ -25,6 +25,23 @@ def test_ssim_loss_zero_for_identical_images_and_forgives_optical_blur():
     assert ssim_loss(image, seen, blur_px=1.0).item() < 0.5 * ssim_loss(image, seen, blur_px=0).item()
 
 
+def test_ssim_loss_equals_kornias_ssim_of_the_blurred_composite_with_its_gradient():
+    import kornia
+
+    torch.manual_seed(0)
+    for shape in [(2, 3, 64, 64), (1, 3, 9, 20)]:
+        composite = torch.rand(*shape, dtype=torch.float64, requires_grad=True)
+        observed = torch.rand(*shape, dtype=torch.float64)
+        for blur in (0.0, 1.0):
+            blurred = composite if blur == 0 else kornia.filters.gaussian_blur2d(composite, (5, 5), (blur, blur))
+            expected = 1 - kornia.metrics.ssim(blurred, observed, 7).flatten(1).mean(1)
+            ours = ssim_loss(composite, observed, blur_px=blur)
+            torch.testing.assert_close(ours, expected, atol=1e-12, rtol=1e-12)
+            (g_ours,) = torch.autograd.grad(ours.sum(), composite)
+            (g_expected,) = torch.autograd.grad(expected.sum(), composite)
+            torch.testing.assert_close(g_ours, g_expected, atol=1e-12, rtol=1e-9)
+
+
 def test_temporal_loss_penalises_acceleration_not_velocity():
     steady = torch.eye(4).repeat(5, 1, 1)
     steady[:, 0, 3] = torch.arange(5) * 0.002

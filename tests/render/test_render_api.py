@@ -188,3 +188,39 @@ def test_reused_winners_must_be_of_the_same_rendering_size():
     first = render(instrument, T, joints, K_FULL, H, W)
     with pytest.raises(ValueError, match="winners are of"):
         render(instrument, T, joints, K_FULL, H // 2, W, winners=first.winners)
+
+
+def test_band_recomputes_the_edge_and_keeps_the_gradient_there():
+    """Only pixels near the silhouette's edge are recomputed: the mask matches the full render
+    to sigmoid(-band / softness), and so does its gradient, which is nil farther out."""
+    instrument = load_instrument("lnd")
+    T, joints = pose()
+    first = render(instrument, T, joints, K_FULL, H, W, softness=0.25)
+    moved_T = T.clone()
+    moved_T[:, :3, 3] += torch.tensor([0.0002, -0.0001, 0.0003])
+    moved_T.requires_grad_(True)
+
+    def mask_and_gradient(band):
+        out = render(instrument, moved_T, joints, K_FULL, H, W, softness=0.25, winners=first.winners, band=band)
+        (gradient,) = torch.autograd.grad((out.mask * torch.linspace(0, 1, W)).sum(), moved_T)
+        return out.mask, gradient
+
+    full_mask, full_gradient = mask_and_gradient(None)
+    band_mask, band_gradient = mask_and_gradient(4.0)
+    assert (band_mask - full_mask).abs().max() < 1e-4
+    torch.testing.assert_close(band_gradient, full_gradient, atol=1e-3 * full_gradient.abs().max().item(), rtol=1e-3)
+    assert full_gradient.abs().max() > 0
+    # A band too narrow for the step loses the pixels the edge has moved onto.
+    narrow_mask, _ = mask_and_gradient(0.05)
+    assert (narrow_mask - full_mask).abs().max() > 0.1
+
+
+def test_without_depth_or_shading_no_surface_is_traced():
+    instrument = load_instrument("mcs")
+    T, joints = pose()
+    full = render(instrument, T, joints, K_FULL, H, W)
+    bare = render(instrument, T, joints, K_FULL, H, W, shade=False, depth=False)
+    assert bare.depth is None and (bare.image == 0).all()
+    torch.testing.assert_close(bare.mask, full.mask)
+    shaded = render(instrument, T, joints, K_FULL, H, W, depth=False)  # shading traces the surface anyway
+    torch.testing.assert_close(shaded.depth, full.depth)
