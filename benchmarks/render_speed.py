@@ -9,7 +9,8 @@ around its wrist, as the fitting renders it. Then the two views one pose-fitting
 renders (surgvil_label/pose/optimize.py): B=8 wrist crops of 64x64, unshaded and shaded
 (backward through mask, and image when shaded), and B=8 whole frames downscaled 16x to
 60x33 (unshaded); each fresh, and with the winners of an earlier render reused (`winners=`),
-as three of every four fitting steps render.
+as three of every four fitting steps render; as the fit renders them, without depth and
+recomputing only the pixels near the silhouette's edge (`FitConfig.band_px`).
 """
 
 import argparse
@@ -27,7 +28,7 @@ from surgvil_label.render import crop_intrinsics, render
 BATCHES = (1, 8)
 SIZES = (64, 96, 128, 256)
 FIT_BATCH, CROP_SIZE, FRAME_SIZE = 8, 64, (33, 60)  # FitConfig defaults on a 960x540 video
-FIT_SOFTNESS = FitConfig().softness
+FIT_SOFTNESS, FIT_BAND = FitConfig().softness, FitConfig().band_px
 FULL_K = torch.tensor([[816.0, 0.0, 479.5], [0.0, 816.0, 269.5], [0.0, 0.0, 1.0]])
 
 
@@ -75,7 +76,8 @@ def print_fitting_cases(box: torch.Tensor, repeats: int) -> None:
                 winners = render(instrument, T, joints, K, height, width, softness=FIT_SOFTNESS, shade=False).winners
 
             def forward_backward(reuse=None):
-                out = render(instrument, T, joints, K, height, width, softness=FIT_SOFTNESS, shade=shade, winners=reuse)
+                out = render(instrument, T, joints, K, height, width, softness=FIT_SOFTNESS, shade=shade, depth=False,
+                             winners=reuse, band=FIT_BAND)
                 (out.mask.mean() + out.image.mean()).backward() if shade else out.mask.mean().backward()
 
             fresh, reused = median_ms(forward_backward, repeats), median_ms(lambda: forward_backward(winners), repeats)

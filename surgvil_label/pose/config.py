@@ -30,8 +30,9 @@ class FitConfig:
     softness: float = 0.25
     # Only pixels this near the silhouette's edge (rendered pixels) are recomputed with
     # gradient: farther ones are saturated (beyond 3 pixels at softness 0.25), and the rest
-    # is margin for the steps taken between full renders. A 6-pixel band cost development
-    # episodes accuracy (median rotation 1.21 -> 1.55 deg), for a step 10 % cheaper.
+    # is margin for the steps taken between full renders. With 12 the development episodes
+    # were fitted exactly as with every pixel recomputed; with 6 one of them took another
+    # path (median rotation 1.00 -> 2.07 deg).
     band_px: float = 12.0
     lr_translation_mm: float = 0.4
     lr_rotation: float = 0.01
