@@ -1,4 +1,5 @@
-"""Refinement started at the true pose stays there: the loss's optimum is the truth, not beside it.
+"""Refinement started at the true pose stays there: the loss's optimum is the truth, not beside it;
+and recomputing only the pixels near the silhouette's edge refines as recomputing all of them.
 
 With a soft silhouette edge the Dice optimum sat beside the truth (the blur widens the
 thin shaft and jaws), and refinement from the truth walked a degree and more away.
@@ -57,3 +58,34 @@ def test_refinement_from_the_truth_stays_near_it(at_truth):
 def test_a_soft_edge_walks_away_from_it(at_truth):
     rotation, axis = moved_from_truth(at_truth, replace(FitConfig(), temporal_weight=0.0, softness=0.7))
     assert rotation > 1.5 and axis > 1.0, (rotation, axis)  # measured 2.79 and 1.85 deg
+
+
+def refined_from_beside_truth(at_truth, config: FitConfig):
+    """Refinement started 4.6 deg of roll, 1.5 mm and 0.1 rad of each joint off the truth."""
+    from surgvil_label.pose.frames import roll_about_shaft
+
+    instrument, camera, frames, masks, T, q = at_truth
+    start = T @ roll_about_shaft(torch.full((len(T),), 0.08))
+    start[:, :3, 3] += 0.0015
+    views = [FrameViews(i, rgb, mask, config.frame_downscale) for i, (rgb, mask) in enumerate(zip(frames, masks))]
+    targets = build_targets(views, instrument.tool_pose(start, q + 0.1).numpy(), camera,
+                            frame_intrinsics(camera, config.frame_downscale), config.crop_size, "cpu")
+    return refine(instrument, start, q + 0.1, targets, config, config.iterations)
+
+
+def rotation_between(a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
+    cos = (np.einsum("nij,nij->n", a[:, :3, :3].numpy(), b[:, :3, :3].numpy()) - 1) / 2
+    return np.degrees(np.arccos(np.clip(cos, -1, 1)))
+
+
+@pytest.mark.slow
+def test_recomputing_only_the_edge_band_fits_as_recomputing_every_pixel(at_truth):
+    every_pixel = refined_from_beside_truth(at_truth, replace(FitConfig(), band_px=1e9))
+    band = refined_from_beside_truth(at_truth, FitConfig())
+    # Measured: the same poses and joints (0.04 deg is the float32 arccos of identical rotations).
+    assert rotation_between(band.T_camera_shaft, every_pixel.T_camera_shaft).max() < 0.1
+    assert (band.T_camera_shaft[:, :3, 3] - every_pixel.T_camera_shaft[:, :3, 3]).abs().max() < 2e-5
+    assert (band.joints - every_pixel.joints).abs().max() < 2e-3
+    # Control: a band narrower than the soft edge leaves out pixels that count.
+    narrow = refined_from_beside_truth(at_truth, replace(FitConfig(), band_px=0.5))
+    assert rotation_between(narrow.T_camera_shaft, every_pixel.T_camera_shaft).max() > 0.3  # measured 0.79 deg
