@@ -31,8 +31,8 @@ def ssim_loss(composite: torch.Tensor, observed: torch.Tensor, window: int = 7, 
 
     The same sums as `kornia.metrics.ssim`, but each separable filter is a product with a
     banded (n, n) matrix, built by kornia's own filter from an identity: on the fit's
-    small crops kornia's depthwise convolutions took a quarter of every optimiser step,
-    the five products of one stacked tensor a fifth of that.
+    small crops kornia's depthwise convolutions took a quarter of every optimiser step;
+    the matrix products, all five maps stacked in one tensor, cost a fifth of that.
     """
     h, w = composite.shape[-2:]
     if blur_px > 0:
@@ -55,6 +55,7 @@ def _filtered(image: torch.Tensor, matrices: tuple[torch.Tensor, torch.Tensor]) 
 
 @functools.lru_cache(maxsize=32)
 def _filter_matrices_cached(h: int, w: int, size: int, sigma: float, device: str, dtype: torch.dtype):
+    """(rows (h, h), columns (w, w)): rows @ x @ columns is kornia's Gaussian filter of x, reflected borders."""
     import kornia
 
     kernel = kornia.filters.get_gaussian_kernel1d(size, sigma, device=torch.device(device), dtype=dtype)
