@@ -119,10 +119,11 @@ def render(
     else:
         distance = winners.distance
     signed = (distance * pixel_scale).reshape(B, height, width)
-    surface, image = None, rays.new_zeros(B * P, 3)
     if shade or depth:
         surface, image = _surfaces(geom_frames, rays, winners, table, shade)
         surface = surface.reshape(B, height, width)
+    else:
+        surface, image = None, rays.new_zeros(B * P, 3)
     return Rendering(
         mask=torch.sigmoid(-signed / softness),
         depth=surface,

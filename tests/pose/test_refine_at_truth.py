@@ -35,13 +35,19 @@ def at_truth(synth_episode):
     return load_instrument("lnd"), camera, frames, masks, T, q
 
 
+def refined_from(at_truth, config: FitConfig, T0: torch.Tensor, q0: torch.Tensor):
+    """The episode's frames refined from (T0, q0), their crops placed there."""
+    instrument, camera, frames, masks, _, _ = at_truth
+    views = [FrameViews(i, rgb, mask, config.frame_downscale) for i, (rgb, mask) in enumerate(zip(frames, masks))]
+    targets = build_targets(views, instrument.tool_pose(T0, q0).numpy(), camera,
+                            frame_intrinsics(camera, config.frame_downscale), config.crop_size, "cpu")
+    return refine(instrument, T0, q0, targets, config, config.iterations)
+
+
 def moved_from_truth(at_truth, config: FitConfig) -> tuple[float, float]:
     """Mean rotation (deg) and shaft-axis angle (deg) between the truth and refinement started there."""
-    instrument, camera, frames, masks, T, q = at_truth
-    views = [FrameViews(i, rgb, mask, config.frame_downscale) for i, (rgb, mask) in enumerate(zip(frames, masks))]
-    targets = build_targets(views, instrument.tool_pose(T, q).numpy(), camera, frame_intrinsics(camera, config.frame_downscale),
-                            config.crop_size, "cpu")
-    solution = refine(instrument, T, q, targets, config, config.iterations)
+    T = at_truth[4]
+    solution = refined_from(at_truth, config, T, at_truth[5])
     R, R_true = solution.T_camera_shaft[:, :3, :3].numpy(), T[:, :3, :3].numpy()
     cos = (np.einsum("nij,nij->n", R, R_true) - 1) / 2
     axis = np.einsum("ni,ni->n", R[:, :, 2], R_true[:, :, 2])
@@ -64,13 +70,10 @@ def refined_from_beside_truth(at_truth, config: FitConfig):
     """Refinement started 4.6 deg of roll, 1.5 mm and 0.1 rad of each joint off the truth."""
     from surgvil_label.pose.frames import roll_about_shaft
 
-    instrument, camera, frames, masks, T, q = at_truth
+    T, q = at_truth[4], at_truth[5]
     start = T @ roll_about_shaft(torch.full((len(T),), 0.08))
     start[:, :3, 3] += 0.0015
-    views = [FrameViews(i, rgb, mask, config.frame_downscale) for i, (rgb, mask) in enumerate(zip(frames, masks))]
-    targets = build_targets(views, instrument.tool_pose(start, q + 0.1).numpy(), camera,
-                            frame_intrinsics(camera, config.frame_downscale), config.crop_size, "cpu")
-    return refine(instrument, start, q + 0.1, targets, config, config.iterations)
+    return refined_from(at_truth, config, start, q + 0.1)
 
 
 def rotation_between(a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
