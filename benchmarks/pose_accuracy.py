@@ -1,7 +1,7 @@
 """Pose accuracy and speed of the fit on held-out synthetic episodes.
 
     python benchmarks/pose_accuracy.py [--episodes 2] [--frames 60] [--device cpu]
-                                       [--tools 1,2] [--masks true|predicted]
+                                       [--tools 1,2] [--masks true|predicted] [--checkpoint CKPT]
 
 Seeds 700000-700999 are held out: settings are chosen on development seeds 600000-600999
 and calibrated on 900000-900999. With `--tools 2` (or 3) the other instruments cross
@@ -40,6 +40,7 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--tools", default="1", help="instruments in view, e.g. 1 or 1,2")
     parser.add_argument("--masks", choices=("true", "predicted"), default="true")
+    parser.add_argument("--checkpoint", type=Path, default=None, help="segmenter for --masks predicted (default: the shipped one)")
     parser.add_argument("--instances", choices=("tracked", "true"), default="tracked",
                         help="with several tools: the instances stage's split, or the generator's")
     args = parser.parse_args()
@@ -69,7 +70,7 @@ def run(tools: int, args) -> tuple[dict, float, int]:
                     from surgvil_label.segment.infer import segment_video
 
                     masks = episode / "predicted"
-                    segment_video(episode / "video.mp4", masks, device=args.device)
+                    segment_video(episode / "video.mp4", masks, checkpoint=args.checkpoint, device=args.device)
                 if tools > 1:
                     masks = (true_target_masks(episode) if args.instances == "true"
                              else target_masks(episode, masks, instrument))

@@ -1,16 +1,19 @@
 """Segmentation accuracy and speed on held-out synthetic episodes (seeds 800000+, never trained on).
 
     python benchmarks/segmentation.py [--episodes 4] [--frames 30] [--size 960x540] [--checkpoint CKPT] [--threads N]
-                                      [--poses]
+                                      [--poses] [--work-width W] [--needle-offset X] [--first-seed S]
 
 Prints tool and needle IoU per episode and over all frames (at the frame size), the
 needle centre and tangent errors from the first predicted mask, frames/s of the network
 alone at the working resolution and of the whole decode-resize-segment-upsample path,
 and with `--poses` the pose errors of fits from predicted masks beside fits from the
-ground-truth ones.
+ground-truth ones. `--work-width` and `--needle-offset` try the checkpoint at another
+resolution or needle offset; choose them on validation seeds (`--first-seed 200900`),
+not on these.
 """
 
 import argparse
+import dataclasses
 import json
 import tempfile
 import time
@@ -66,16 +69,22 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     parser.add_argument("--poses", action="store_true", help="also fit every episode from predicted and true masks")
+    parser.add_argument("--work-width", type=int, default=None, help="run the network at this width (default: the checkpoint's)")
+    parser.add_argument("--needle-offset", type=float, default=None, help="the needle logit's offset (default: the checkpoint's)")
+    parser.add_argument("--first-seed", type=int, default=BENCHMARK_SEEDS[0],
+                        help=f"episodes' first seed (default {BENCHMARK_SEEDS[0]}, held out; validation seeds are 200000+)")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     width, height = (int(v) for v in args.size.split("x"))
     model = for_inference(load_segmenter(args.checkpoint))
+    overrides = {"work_width": args.work_width, "needle_offset": args.needle_offset}
+    model.config = dataclasses.replace(model.config, **{k: v for k, v in overrides.items() if v is not None})
     with tempfile.TemporaryDirectory() as tmp:
         folders, labels = [], []
         for k in range(args.episodes):
             instrument, needle = CASES[k % len(CASES)]
-            config = SynthConfig(instrument=instrument, needle=needle, frames=args.frames, seed=BENCHMARK_SEEDS[k],
+            config = SynthConfig(instrument=instrument, needle=needle, frames=args.frames, seed=args.first_seed + k,
                                  width=width, height=height)
             folders.append(synthesize_episode(Path(tmp) / f"ep{k}", config).path)
             labels.append(f"seed {config.seed} {instrument}{' + needle' if needle else ''}")

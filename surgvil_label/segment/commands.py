@@ -32,6 +32,11 @@ def add_commands(subparsers) -> None:
     train.add_argument("--workers", type=int, default=2, help="processes rendering synthetic frames")
     train.add_argument("--threads", type=int, default=None,
                        help="torch threads (default: torch's; 1 is faster on a CPU shared with other work)")
+    train.add_argument("--work-width", type=int, default=None, metavar="W",
+                       help="width (px, a multiple of 32) frames are trained and segmented at "
+                            "(default: the --init checkpoint's, else 320)")
+    train.add_argument("--needle-offset", type=float, default=None, metavar="X",
+                       help="added to the needle's logit when segmenting (default: the --init checkpoint's, else 0)")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
     train.set_defaults(run=_train)
@@ -60,6 +65,7 @@ def _train(args) -> int:
     config = TrainConfig(**steps, batch_size=args.batch_size, lr=args.lr, episodes=args.episodes,
                          seed=args.seed, workers=args.workers, threads=args.threads)
     report = train_segmenter(args.out, config, cache=args.frames, user_data=args.user_data, init=init,
+                             work_width=args.work_width, needle_offset=args.needle_offset,
                              device=args.device, restart=args.restart, log=lambda line: print(line, flush=True))
     print(f"{args.out}: {report['trained']['train']['steps']} steps in {report['trained']['seconds']:.0f} s")
     return 0

@@ -58,7 +58,7 @@ def predict_labels(model: Segmenter, frames: list[np.ndarray]) -> np.ndarray:
         x = torch.from_numpy(batch).to(device).permute(0, 3, 1, 2).float()
         logits = model(x)[:, :, :work_h, :work_w]
         logits = F.interpolate(logits, size=(h, w), mode="bilinear", align_corners=False)
-        return logits.argmax(dim=1).to(torch.uint8).cpu().numpy()
+        return model.config.labels(logits).cpu().numpy()
 
 
 def segment_frames(model: Segmenter, frames: Iterable[np.ndarray], batch_size: int = 8) -> Iterator[np.ndarray]:

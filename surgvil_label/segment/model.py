@@ -38,6 +38,10 @@ class SegmenterConfig:
     width_mult: float = 0.5
     work_width: int = 320
     decoder_channels: tuple[int, ...] = (64, 32, 24, 16, 8)  # at strides 16, 8, 4, 2, 1
+    # Added to the needle's logit before the argmax. Training weighs needle pixels 5x
+    # (`TrainConfig.class_weights`), which inflates its odds: the thin wire and thread come
+    # out a pixel too wide, and false needle pixels appear on jaw tips.
+    needle_offset: float = 0.0
 
     def __post_init__(self):
         if not 0.25 <= self.width_mult <= 1.5:
@@ -57,7 +61,13 @@ class SegmenterConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> SegmenterConfig:
-        return cls(float(d["width_mult"]), int(d["work_width"]), tuple(d["decoder_channels"]))
+        return cls(float(d["width_mult"]), int(d["work_width"]), tuple(d["decoder_channels"]),
+                   float(d.get("needle_offset", 0.0)))
+
+    def labels(self, logits: torch.Tensor) -> torch.Tensor:
+        """Labels (N, H, W) uint8 from logits (N, 3, H, W), the needle's logit offset applied."""
+        offset = torch.tensor([0.0, 0.0, self.needle_offset], dtype=logits.dtype, device=logits.device)
+        return (logits + offset[:, None, None]).argmax(dim=1).to(torch.uint8)
 
 
 def _divisible(channels: float, by: int = 8) -> int:

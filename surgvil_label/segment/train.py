@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +21,7 @@ import surgvil_label
 from surgvil_label.files import atomic_path
 from surgvil_label.segment import data
 from surgvil_label.segment.augment import augment, pad_to_stride
-from surgvil_label.segment.model import CLASSES, Segmenter, SegmenterConfig, load_segmenter, save_segmenter
+from surgvil_label.segment.model import CLASSES, Segmenter, SegmenterConfig, checkpoint_info, load_segmenter, save_segmenter
 
 Log = Callable[[str], None]
 
@@ -101,7 +101,7 @@ def predict_padded(model: Segmenter, images: np.ndarray, batch_size: int = 8) ->
         for i in range(0, len(images), batch_size):
             batch = np.stack([pad_to_stride(im) for im in images[i:i + batch_size]])
             x = torch.from_numpy(batch).to(device).permute(0, 3, 1, 2).float()
-            out.append(model(x)[:, :, :h, :w].argmax(dim=1).to(torch.uint8).cpu().numpy())
+            out.append(model.config.labels(model(x)[:, :, :h, :w]).cpu().numpy())
     return np.concatenate(out)
 
 
@@ -122,13 +122,21 @@ def state_path(out: str | Path) -> Path:
 
 def train_segmenter(out: str | Path, config: TrainConfig = TrainConfig(), *, model_config: SegmenterConfig | None = None,
                     cache: str | Path = "data/segment-frames", user_data: str | Path | None = None,
-                    init: str | Path | None = None, device: str = "cpu", restart: bool = False,
+                    init: str | Path | None = None, work_width: int | None = None,
+                    needle_offset: float | None = None, device: str = "cpu", restart: bool = False,
                     log: Log = print) -> dict:
-    """Trains (or fine-tunes from `init`) and writes the checkpoint `out` (+ `.json`); returns its provenance."""
+    """Trains (or fine-tunes from `init`) and writes the checkpoint `out` (+ `.json`); returns its provenance.
+
+    `work_width` (the resolution trained and segmented at) and `needle_offset` (see
+    `SegmenterConfig`) default to the init checkpoint's, else to `model_config`'s. A
+    fine-tuned checkpoint keeps its init's provenance under "init_trained".
+    """
     started = time.perf_counter()
     if config.threads:
         torch.set_num_threads(config.threads)
     model = load_segmenter(init, device) if init is not None else Segmenter(model_config or SegmenterConfig()).to(device)
+    overrides = {"work_width": work_width, "needle_offset": needle_offset}
+    model.config = replace(model.config, **{k: v for k, v in overrides.items() if v is not None})
     work_width = model.config.work_width
     train_set, val_sets, sources = _datasets(config, cache, user_data, work_width, log)
     lr = config.lr or (5e-4 if init is not None else 2e-3)
@@ -161,6 +169,9 @@ def train_segmenter(out: str | Path, config: TrainConfig = TrainConfig(), *, mod
     provenance = {"trained": {**sources, "train": {**asdict(config), "lr": lr, "device": device}, "init": str(init) if init else None,
                               "validation_iou": results, "seconds": round(time.perf_counter() - started, 1),
                               "torch": torch.__version__, "package": f"surgvil-label {surgvil_label.__version__}"}}
+    if init is not None:
+        provenance["init_trained"] = {"config": (info := checkpoint_info(init))["config"],
+                                      "trained": info.get("trained"), "init_trained": info.get("init_trained")}
     save_segmenter(model.cpu(), out, provenance)
     state_path(out).unlink(missing_ok=True)
     return provenance

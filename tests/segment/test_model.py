@@ -56,6 +56,19 @@ def test_work_size_keeps_the_aspect():
     assert SegmenterConfig(work_width=320).work_size(640, 480) == (320, 240)
 
 
+def test_the_needle_offset_moves_only_marginal_needle_pixels():
+    # Per pixel: a clear needle, a needle 1 logit ahead of the tool, a clear background.
+    logits = torch.tensor([[0.0, 0.0, 5.0], [0.0, 2.0, 3.0], [4.0, 0.0, 1.0]]).T.reshape(1, 3, 1, 3)
+    assert SegmenterConfig().labels(logits).tolist() == [[[2, 2, 0]]]
+    assert SegmenterConfig(needle_offset=-3.0).labels(logits).tolist() == [[[2, 1, 0]]]
+
+
+def test_a_config_saved_without_a_needle_offset_loads_with_none():
+    saved = {k: v for k, v in SegmenterConfig(needle_offset=-3.0).to_dict().items() if k != "needle_offset"}
+    assert SegmenterConfig.from_dict(saved).needle_offset == 0.0
+    assert SegmenterConfig.from_dict(SegmenterConfig(needle_offset=-3.0).to_dict()).needle_offset == -3.0
+
+
 def test_package_import_loads_no_torch_until_a_name_is_used():
     code = ("import sys, surgvil_label.segment as s; assert 'torch' not in sys.modules; "
             "s.segment_video; assert 'torch' in sys.modules")
