@@ -50,6 +50,8 @@ class SegmenterConfig:
             raise ValueError(f"work_width must be a multiple of {STRIDE} and at least 64, got {self.work_width}")
         if len(self.decoder_channels) != 5 or min(self.decoder_channels) < 1:
             raise ValueError(f"decoder_channels needs 5 positive widths (strides 16..1), got {self.decoder_channels}")
+        if not -20.0 <= self.needle_offset <= 20.0:
+            raise ValueError(f"needle_offset must be a logit offset in [-20, 20], got {self.needle_offset}")
         object.__setattr__(self, "decoder_channels", tuple(int(c) for c in self.decoder_channels))
 
     def work_size(self, width: int, height: int) -> tuple[int, int]:

@@ -45,6 +45,7 @@ def test_missing_or_corrupt_checkpoint_says_what_to_do(tmp_path):
 
 @pytest.mark.parametrize("field, value, message", [
     ("width_mult", 2.0, "width_mult"), ("work_width", 300, "multiple of 32"), ("decoder_channels", (8, 8), "5 positive"),
+    ("needle_offset", float("nan"), "needle_offset"), ("needle_offset", 50.0, "needle_offset"),
 ])
 def test_config_rejects_bad_values(field, value, message):
     with pytest.raises(ValueError, match=message):
