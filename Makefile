@@ -38,7 +38,8 @@ benchmark: setup
 	$(VENV)/bin/python benchmarks/synth_speed.py
 	$(VENV)/bin/python benchmarks/render_speed.py --fitting-only
 	$(VENV)/bin/python benchmarks/pose_accuracy.py
-	$(VENV)/bin/python benchmarks/segmentation.py --poses
+	$(VENV)/bin/python benchmarks/segmentation.py --episodes 8
+	$(VENV)/bin/python benchmarks/pose_accuracy.py --masks predicted
 	$(VENV)/bin/python benchmarks/needle_accuracy.py
 	$(VENV)/bin/python benchmarks/service.py
 
