@@ -13,7 +13,6 @@ not on these.
 """
 
 import argparse
-import dataclasses
 import json
 import tempfile
 import time
@@ -78,8 +77,7 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     width, height = (int(v) for v in args.size.split("x"))
     model = for_inference(load_segmenter(args.checkpoint))
-    overrides = {"work_width": args.work_width, "needle_offset": args.needle_offset}
-    model.config = dataclasses.replace(model.config, **{k: v for k, v in overrides.items() if v is not None})
+    model.config = model.config.overridden(args.work_width, args.needle_offset)
     with tempfile.TemporaryDirectory() as tmp:
         folders, labels = [], []
         for k in range(args.episodes):

@@ -7,7 +7,7 @@ what the weights were trained on), so a reader can tell what a file is without t
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import torch
@@ -65,6 +65,11 @@ class SegmenterConfig:
     def from_dict(cls, d: dict) -> SegmenterConfig:
         return cls(float(d["width_mult"]), int(d["work_width"]), tuple(d["decoder_channels"]),
                    float(d.get("needle_offset", 0.0)))
+
+    def overridden(self, work_width: int | None = None, needle_offset: float | None = None) -> SegmenterConfig:
+        """This config with the given fields replaced (None keeps a field)."""
+        given = {"work_width": work_width, "needle_offset": needle_offset}
+        return replace(self, **{k: v for k, v in given.items() if v is not None})
 
     def labels(self, logits: torch.Tensor) -> torch.Tensor:
         """Labels (N, H, W) uint8 from logits (N, 3, H, W), the needle's logit offset applied."""

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -135,8 +135,7 @@ def train_segmenter(out: str | Path, config: TrainConfig = TrainConfig(), *, mod
     if config.threads:
         torch.set_num_threads(config.threads)
     model = load_segmenter(init, device) if init is not None else Segmenter(model_config or SegmenterConfig()).to(device)
-    overrides = {"work_width": work_width, "needle_offset": needle_offset}
-    model.config = replace(model.config, **{k: v for k, v in overrides.items() if v is not None})
+    model.config = model.config.overridden(work_width, needle_offset)
     work_width = model.config.work_width
     train_set, val_sets, sources = _datasets(config, cache, user_data, work_width, log)
     lr = config.lr or (5e-4 if init is not None else 2e-3)
