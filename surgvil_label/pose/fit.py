@@ -188,9 +188,11 @@ class _Tracker:
     def _onto_shaft_axis(self, view: FrameViews, T: torch.Tensor) -> torch.Tensor:
         """A shaft pose (4, 4) moved onto the shaft axis this frame's mask shows, roll kept.
 
-        The closed-form axis is good to a fraction of a millimetre and a degree, far
-        better than a prediction across a fast move. Where another instrument hides the
-        tube's end, the pose keeps its place along the axis, but no nearer than the end seen.
+        From true masks the closed-form axis is good to a fraction of a millimetre and a
+        degree, far better than a prediction across a fast move. From a segmenter's, its
+        tilt is often degrees off, which refinement mostly mends; keeping the previous
+        frame's tilt instead helped there but hurt from true masks. Where another instrument
+        hides the tube's end, the pose keeps its place along the axis, but no nearer than the end seen.
         """
         axis = self._axis(view)
         T_np = T[None].cpu().numpy().astype(float)

@@ -1,8 +1,8 @@
 """The first frame, from its mask alone: hypotheses around the shaft axis, keep the best.
 
 The shaft axis comes in closed form from the mask (`shaft.py`); roll, pitch, yaw and the
-jaw cannot be read off it, so a grid of them is scored by Dice in one batched render,
-and the best few are refined with the full loss.
+jaw cannot be read off it, and its tilt towards the camera only poorly, so a grid of them
+is scored by Dice in one batched render, and the best few are refined with the full loss.
 """
 
 from __future__ import annotations
@@ -25,16 +25,21 @@ from surgvil_label.video import Camera
 ROLLS = np.radians(np.arange(0, 360, 15))
 WRIST = np.radians([-50.0, -25.0, 0.0, 25.0, 50.0])
 JAW_FRACTIONS = (0.05, 0.3, 0.6)
+# The shaft axis turned towards or away from the camera (`ShaftAxis.tilted`): from a
+# segmenter's mask the axis's tilt is often several degrees off, up to tens of degrees.
+TILTS = np.radians([-20.0, -10.0, 0.0, 10.0, 20.0])
 WELL_EXPLAINED_IOU = 0.9
 
 
 def hypotheses(instrument: Instrument, axis: ShaftAxis) -> tuple[np.ndarray, np.ndarray]:
-    """T_camera_shaft (N, 4, 4) and joints (N, 3) over the grid of roll, pitch, yaw and jaw."""
+    """T_camera_shaft (N, 4, 4) and joints (N, 3) over the grid of tilt, roll, pitch, yaw and jaw."""
     jaw_high = instrument.joint_limits["jaw"][1]
-    grid = list(itertools.product(ROLLS, WRIST, WRIST, JAW_FRACTIONS))
-    rolls = np.array([g[0] for g in grid])
-    joints = np.array([(p, y, f * jaw_high) for _, p, y, f in grid])
-    T = shaft_frames(np.tile(axis.origin, (len(grid), 1)), np.tile(axis.direction, (len(grid), 1)), rolls)
+    grid = list(itertools.product(TILTS, ROLLS, WRIST, WRIST, JAW_FRACTIONS))
+    rolls = np.array([g[1] for g in grid])
+    joints = np.array([(p, y, f * jaw_high) for _, _, p, y, f in grid])
+    tilted = {tilt: axis.tilted(tilt).direction for tilt in TILTS}
+    directions = np.array([tilted[g[0]] for g in grid])
+    T = shaft_frames(np.tile(axis.origin, (len(grid), 1)), directions, rolls)
     return T, joints
 
 

@@ -11,7 +11,7 @@ disappears: the axis then says so (`end_seen`), and the position along it is a b
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -37,6 +37,19 @@ class ShaftAxis:
     # False where the tube disappears behind another instrument: its end lies at or beyond
     # the one seen, so `origin` is the nearest the shaft origin can be.
     end_seen: bool = True
+
+    def tilted(self, angle: float) -> ShaftAxis:
+        """This axis turned by `angle` (radians) about its origin, within the plane through it and the camera centre.
+
+        The axis still projects onto the same image line: only the tilt towards or away
+        from the camera changes, the one direction the silhouette lines hardly fix. It comes
+        from how the two lines converge, which a segmenter's edge a pixel off can turn by
+        tens of degrees along a short stretch of tube.
+        """
+        normal = np.cross(self.origin, self.direction)
+        normal /= np.linalg.norm(normal)
+        direction = np.cos(angle) * self.direction + np.sin(angle) * np.cross(normal, self.direction)
+        return replace(self, direction=direction)
 
 
 def shaft_axis_from_mask(tool: np.ndarray, K: np.ndarray, radius: float = SHAFT_RADIUS,

@@ -2,9 +2,10 @@ import json
 
 import cv2
 import numpy as np
+import pytest
 
 from surgvil_label.pose.frames import roll_of, shaft_frames
-from surgvil_label.pose.shaft import shaft_axis_from_mask
+from surgvil_label.pose.shaft import ShaftAxis, shaft_axis_from_mask
 from surgvil_label.video import Camera
 
 
@@ -90,3 +91,23 @@ def test_a_tube_end_hidden_by_another_instrument_is_reported_as_a_bound(synth_ep
         along = (hidden.origin - T[:3, 3]) @ T[:3, 2]
         assert -0.045 < along < -0.015  # about 30 mm short: where the tube disappears
         assert shaft_axis_from_mask(cut, camera.K).end_seen  # without knowing of the occluder, it cannot tell
+
+
+def test_a_tilted_axis_projects_onto_the_same_image_line():
+    """Tilting turns the axis towards or away from the camera about its origin: the points
+    along it still project onto the line the untilted axis projects onto."""
+    K = Camera.from_fov(960, 540).K
+    axis = ShaftAxis(origin=np.array([0.01, -0.005, 0.1]), direction=np.array([0.6, 0.2, 0.4]) / np.linalg.norm([0.6, 0.2, 0.4]),
+                     edge_residual_px=0.0)
+    tilted = axis.tilted(np.radians(15.0))
+    assert np.degrees(np.arccos(tilted.direction @ axis.direction)) == pytest.approx(15.0)
+    np.testing.assert_allclose(tilted.origin, axis.origin)
+
+    def pixel(p):
+        q = K @ p
+        return q[:2] / q[2]
+
+    a, b = pixel(axis.origin), pixel(axis.origin + 0.02 * axis.direction)
+    normal = np.array([b[1] - a[1], a[0] - b[0]]) / np.linalg.norm(b - a)
+    for s in (-0.03, 0.01, 0.04):
+        assert abs((pixel(tilted.origin + s * tilted.direction) - a) @ normal) < 1e-6

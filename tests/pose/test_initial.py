@@ -1,0 +1,59 @@
+"""The first frame's search, from an axis whose tilt was read wrong (as a segmenter's mask leaves it)."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from surgvil_label.instruments import load_instrument
+from surgvil_label.pose import initial
+from surgvil_label.pose.accuracy import pose_errors
+from surgvil_label.pose.config import FitConfig
+from surgvil_label.pose.episode import load_camera
+from surgvil_label.pose.quality import frame_fits
+from surgvil_label.pose.shaft import ShaftAxis, shaft_axis_from_mask
+from surgvil_label.pose.targets import FrameViews, frame_intrinsics
+from surgvil_label.video import read_frames
+
+TILT_ERROR = np.radians(15.0)
+
+
+@pytest.fixture(scope="module")
+def episode(synth_episode):
+    return synth_episode(instrument="lnd", frames=1, width=960, height=540, seed=9)
+
+
+def first_frame_errors(episode) -> dict:
+    """Errors of the first frame's search given the mask's shaft axis tilted 15 deg off."""
+    gt = json.loads((episode / "gt.json").read_text())
+    instrument, camera, config = load_instrument("lnd"), load_camera(episode / "camera.json"), FitConfig()
+    tool = cv2.imread(str(episode / "masks" / "000000.png"), cv2.IMREAD_GRAYSCALE) == 1
+    view = FrameViews(0, next(read_frames(episode / "video.mp4")), tool, config.frame_downscale)
+    axis = shaft_axis_from_mask(tool, camera.K).tilted(TILT_ERROR)
+    solution = initial.fit_first_frame(instrument, axis, view, camera, frame_intrinsics(camera, config.frame_downscale),
+                                       config)
+    frames = frame_fits(instrument, camera, [view], [view], solution, config)
+    return pose_errors({"instrument": "lnd", "frames": [f.to_json() for f in frames]}, {**gt, "frames": gt["frames"][:1]})
+
+
+@pytest.mark.slow
+def test_a_first_frame_read_with_the_wrong_tilt_is_found(episode):
+    errors = first_frame_errors(episode)
+    assert errors["rotation_deg"][0] < 8
+    assert errors["tip_m"][0] < 0.004
+
+
+@pytest.mark.slow
+def test_without_the_tilted_hypotheses_it_is_not(episode, monkeypatch):
+    monkeypatch.setattr(initial, "TILTS", np.zeros(1))
+    assert first_frame_errors(episode)["rotation_deg"][0] > 8
+
+
+def test_the_hypotheses_tilt_the_axis_about_its_origin():
+    origin, direction = np.array([0.0, 0.01, 0.1]), np.array([0.6, 0.0, 0.8])
+    T, joints = initial.hypotheses(load_instrument("lnd"), ShaftAxis(origin, direction, 0.0))
+    angles = np.degrees(np.arccos(np.clip(T[:, :3, 2] @ direction, -1, 1)))
+    assert set(angles.round(3)) == set(np.degrees(np.abs(initial.TILTS)).round(3))
+    assert len(T) == len(joints) == len(initial.TILTS) * len(initial.ROLLS) * len(initial.WRIST) ** 2 * len(initial.JAW_FRACTIONS)
+    np.testing.assert_allclose(T[:, :3, 3], np.tile(origin, (len(T), 1)))
