@@ -40,6 +40,7 @@ benchmark: setup
 	$(VENV)/bin/python benchmarks/pose_accuracy.py
 	$(VENV)/bin/python benchmarks/segmentation.py --episodes 8
 	$(VENV)/bin/python benchmarks/pose_accuracy.py --masks predicted
+	$(VENV)/bin/python benchmarks/shaft_axis.py
 	$(VENV)/bin/python benchmarks/needle_accuracy.py
 	$(VENV)/bin/python benchmarks/service.py
 
