@@ -80,6 +80,7 @@ def run(tools: int, args) -> tuple[dict, float, int]:
                 seconds += time.perf_counter() - started
                 frames += len(poses["frames"])
                 episode_errors = pose_errors(poses, json.loads((episode / "gt.json").read_text()))
+                episode_errors["confident"] = np.array(["low_confidence" not in f["flags"] for f in poses["frames"]])
                 for key, values in episode_errors.items():
                     errors.setdefault(key, []).append(values)
                 print(f"  {instrument} seed {seed}, {tools} tools: {len(poses['frames'])} frames fitted, median rotation "
@@ -116,12 +117,18 @@ def report(tools: int, args, errors: dict, seconds: float, frames: int) -> None:
     split = f", {args.instances} instances" if tools > 1 else ""
     print(f"\n{tools} tool(s), {args.masks} masks{split}: {frames} frames, 960x540, device {args.device}: "
           f"{frames / seconds:.2f} frames/s ({seconds / frames:.3f} s per frame, reading and fitting)")
-    print(f"{'error':14s} {'median':>9s} {'p90':>9s}")
+    # The frames the fit vouches for (not flagged low_confidence): what a reviewer keeps.
+    confident = np.concatenate(errors["confident"])
+    print(f"{'error':14s} {'median':>9s} {'p90':>9s}   confident frames ({confident.mean():.0%}): median")
     for key, values in errors.items():
+        if key == "confident":
+            continue
         v = np.concatenate(values)
         unit, scale = ("mm", 1000.0) if key.endswith("_m") else ("deg", 1.0)
         name = f"{key.rsplit('_', 1)[0]} ({unit})"
-        print(f"{name:14s} {np.median(v) * scale:9.2f} {np.percentile(v, 90) * scale:9.2f}")
+        per_frame = len(v) == len(confident) and confident.any()  # jitter is per pair of frames
+        kept = f"{np.median(v[confident]) * scale:9.2f}" if per_frame else f"{'-':>9s}"
+        print(f"{name:14s} {np.median(v) * scale:9.2f} {np.percentile(v, 90) * scale:9.2f}   {kept}")
 
 
 if __name__ == "__main__":

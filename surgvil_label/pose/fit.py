@@ -136,7 +136,9 @@ class _Tracker:
         """The window fitted again from its last frame's first-frame search, if that explains it better."""
         tracked, view = self.history, present[-1]
         axis = self._axis(view)
-        if axis is not None:
+        # A shaft does not turn round within a window: an axis pointing the other way has
+        # taken the wrong end for the wrist (one hidden by another instrument, say).
+        if axis is not None and _along(axis, solution.T_camera_shaft[-1]):
             first = fit_first_frame(self.instrument, axis, view, self.camera, self.frame_K, self.config)
             self.history = [(first.T_camera_shaft[0], first.joints[0])]
             again = self._refined(present)
@@ -196,7 +198,7 @@ class _Tracker:
         """
         axis = self._axis(view)
         T_np = T[None].cpu().numpy().astype(float)
-        if axis is None or axis.direction @ T_np[0, :3, 2] <= 0.9:
+        if axis is None or not _along(axis, T):
             return T
         origin = axis.origin
         if not axis.end_seen:
@@ -210,3 +212,8 @@ class _Tracker:
         T = torch.stack([t for t, _ in self.history[-2:]])
         q = torch.stack([q for _, q in self.history[-2:]])
         return self.instrument.tool_pose(T, q)
+
+
+def _along(axis: ShaftAxis, T_camera_shaft: torch.Tensor) -> bool:
+    """Whether the axis points nearly the way a shaft pose's z does (within about 25 deg)."""
+    return float(axis.direction @ T_camera_shaft[:3, 2].cpu().numpy().astype(float)) > 0.9

@@ -8,7 +8,7 @@ is scored by Dice in one batched render, and the best few are refined with the f
 from __future__ import annotations
 
 import itertools
-from dataclasses import fields
+from dataclasses import fields, replace
 
 import numpy as np
 import torch
@@ -29,6 +29,9 @@ JAW_FRACTIONS = (0.05, 0.3, 0.6)
 # segmenter's mask the axis's tilt is often several degrees off, up to tens of degrees.
 TILTS = np.radians([-20.0, -10.0, 0.0, 10.0, 20.0])
 WELL_EXPLAINED_IOU = 0.9
+# Where another instrument hides the tube's end, the axis's origin is only the nearest the
+# shaft origin can be: positions up to 40 mm further along are scored too.
+SHIFTS = np.arange(0.0, 0.0401, 0.004)
 
 
 def hypotheses(instrument: Instrument, axis: ShaftAxis) -> tuple[np.ndarray, np.ndarray]:
@@ -45,7 +48,27 @@ def hypotheses(instrument: Instrument, axis: ShaftAxis) -> tuple[np.ndarray, np.
 
 def fit_first_frame(instrument: Instrument, axis: ShaftAxis, view: FrameViews, camera: Camera, frame_K: np.ndarray,
                     config: FitConfig) -> Solution:
-    """The best pose of one frame over the hypotheses, refined."""
+    """The best pose of one frame over the hypotheses, refined.
+
+    Where the tube's end is hidden, the search is also run from the origin placed further
+    along the axis (`_placed_along`), and the pose that explains the frame better is kept.
+    """
+    solution = _searched(instrument, axis, view, camera, frame_K, config)
+    if not axis.end_seen:
+        placed = _placed_along(instrument, axis, view, frame_K, config)
+        if not np.array_equal(placed.origin, axis.origin):
+            other = _searched(instrument, placed, view, camera, frame_K, config)
+            solution = _cat(solution, other)
+    k = int(torch.argmin(solution.loss))
+    return Solution(*(getattr(solution, f.name)[k : k + 1] for f in fields(Solution)))
+
+
+def _cat(a: Solution, b: Solution) -> Solution:
+    return Solution(*(torch.cat([getattr(a, f.name), getattr(b, f.name)]) for f in fields(Solution)))
+
+
+def _searched(instrument: Instrument, axis: ShaftAxis, view: FrameViews, camera: Camera, frame_K: np.ndarray,
+              config: FitConfig) -> Solution:
     T, joints = hypotheses(instrument, axis)
     T_t = torch.as_tensor(T, device=config.device, dtype=torch.float32)
     q_t = torch.as_tensor(joints, device=config.device, dtype=torch.float32)
@@ -65,8 +88,36 @@ def fit_first_frame(instrument: Instrument, axis: ShaftAxis, view: FrameViews, c
                       config.first_iterations)
     if float(solution.iou.max()) < WELL_EXPLAINED_IOU:
         solution = _climbed(instrument, solution, coarse, targets, first)
-    k = int(torch.argmin(solution.loss))
-    return Solution(*(getattr(solution, f.name)[k : k + 1] for f in fields(Solution)))
+    return solution
+
+
+def _placed_along(instrument: Instrument, axis: ShaftAxis, view: FrameViews, frame_K: np.ndarray,
+                  config: FitConfig) -> ShaftAxis:
+    """The axis with its origin moved along it to where the whole-frame view is best explained.
+
+    Each position is scored by the best Dice over rolls and jaws (wrist straight). Where
+    the other instrument hides every position alike, the nearest is kept.
+    """
+    from surgvil_label.pose.losses import dice_loss
+    from surgvil_label.render import render
+
+    jaws = np.array(JAW_FRACTIONS) * instrument.joint_limits["jaw"][1]
+    grid = list(itertools.product(SHIFTS, ROLLS, jaws))
+    origins = np.array([axis.origin + shift * axis.direction for shift, _, _ in grid])
+    T = shaft_frames(origins, np.tile(axis.direction, (len(grid), 1)), np.array([g[1] for g in grid]))
+    q = np.array([(0.0, 0.0, jaw) for _, _, jaw in grid])
+    device = config.device
+    mask = torch.as_tensor(view.frame_mask, device=device, dtype=torch.float32)
+    weight = torch.as_tensor(view.frame_weight, device=device, dtype=torch.float32)
+    with torch.no_grad():
+        rendered = render(instrument, torch.as_tensor(T, device=device, dtype=torch.float32),
+                          torch.as_tensor(q, device=device, dtype=torch.float32),
+                          torch.as_tensor(frame_K, device=device, dtype=torch.float32), *mask.shape,
+                          softness=config.softness, shade=False, depth=False)
+        scores = dice_loss(rendered.mask * weight, mask.expand_as(rendered.mask))
+    best = scores.reshape(len(SHIFTS), -1).min(dim=1).values
+    shift = SHIFTS[int(torch.argmin(best))]
+    return replace(axis, origin=axis.origin + shift * axis.direction)
 
 
 def _climbed(instrument, solution: Solution, coarse, targets, config: FitConfig) -> Solution:

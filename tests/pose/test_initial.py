@@ -57,3 +57,29 @@ def test_the_hypotheses_tilt_the_axis_about_its_origin():
     assert set(angles.round(3)) == set(np.degrees(np.abs(initial.TILTS)).round(3))
     assert len(T) == len(joints) == len(initial.TILTS) * len(initial.ROLLS) * len(initial.WRIST) ** 2 * len(initial.JAW_FRACTIONS)
     np.testing.assert_allclose(T[:, :3, 3], np.tile(origin, (len(T), 1)))
+
+
+def test_a_tube_seen_again_past_an_instrument_across_it_is_placed_along_the_axis(synth_episode):
+    """Another instrument lies across the shaft 30 mm short of its origin; the tube and wrist
+    show again beyond it. The mask's axis stops at that instrument (its end not seen); the
+    whole frame puts the origin back where the tube really ends."""
+    episode = synth_episode(frames=3, width=960, height=540, seed=9, instrument="mcs")
+    gt = json.loads((episode / "gt.json").read_text())
+    instrument, camera, config = load_instrument("mcs"), load_camera(episode / "camera.json"), FitConfig()
+    frame_K = frame_intrinsics(camera, config.frame_downscale)
+    for frame in gt["frames"]:
+        tool = cv2.imread(str(episode / "masks" / f"{frame['index']:06d}.png"), cv2.IMREAD_GRAYSCALE) == 1
+        T = np.array(frame["T_camera_shaft"])
+        start, end = (camera.K @ (T[:3, 3] - s * T[:3, 2]) for s in (0.03, 0.0))
+        start, end = start[:2] / start[2], end[:2] / end[2]
+        distal = (end - start) / np.linalg.norm(end - start)
+        ys, xs = np.mgrid[: tool.shape[0], : tool.shape[1]]
+        past = (xs - start[0]) * distal[0] + (ys - start[1]) * distal[1]
+        band = (past > 0) & (past < 40)
+        axis = shaft_axis_from_mask(tool & ~band, camera.K, hidden=band)
+        assert axis is not None and not axis.end_seen
+        assert (axis.origin - T[:3, 3]) @ T[:3, 2] < -0.015  # where the tube disappears
+        view = FrameViews(0, np.zeros(tool.shape + (3,), np.uint8), tool & ~band, config.frame_downscale, band)
+        placed = initial._placed_along(instrument, axis, view, frame_K, config)
+        assert abs((placed.origin - T[:3, 3]) @ T[:3, 2]) < 0.005
+        np.testing.assert_allclose(placed.direction, axis.direction)

@@ -59,3 +59,18 @@ def test_a_drifted_tracker_finds_the_right_basin_again(episode, monkeypatch):
 def test_without_the_fresh_search_the_wrong_basin_sticks(episode, monkeypatch):
     errors = fitted_from_a_wrong_basin(episode, monkeypatch, math.inf)
     assert np.median(errors["rotation_deg"]) > 30
+
+
+def test_an_axis_pointing_back_along_the_shaft_is_not_taken_for_it():
+    """A shaft does not turn round between frames: a mask's axis pointing the other way took
+    the wrong end for the wrist, and neither moves the tracked pose nor seeds a fresh search."""
+    from surgvil_label.pose.shaft import ShaftAxis
+
+    T = torch.eye(4)
+    T[:3, 2] = torch.tensor([0.6, 0.0, 0.8])
+    direction = np.array([0.6, 0.0, 0.8])
+    assert fit._along(ShaftAxis(np.zeros(3), direction, 0.0), T)
+    assert not fit._along(ShaftAxis(np.zeros(3), -direction, 0.0), T)
+    tilt = np.arctan2(0.6, 0.8) + np.radians(40.0)
+    turned = np.array([np.sin(tilt), 0.0, np.cos(tilt)])
+    assert not fit._along(ShaftAxis(np.zeros(3), turned, 0.0), T)  # 40 deg off: not this shaft's axis
