@@ -59,7 +59,7 @@ def test_the_hypotheses_tilt_the_axis_about_its_origin():
     np.testing.assert_allclose(T[:, :3, 3], np.tile(origin, (len(T), 1)))
 
 
-def test_a_tube_seen_again_past_an_instrument_across_it_is_placed_along_the_axis(synth_episode):
+def test_a_tube_seen_again_past_an_instrument_across_it_is_placed_along_the_axis(synth_episode, past_line_across_shaft):
     """Another instrument lies across the shaft 30 mm short of its origin; the tube and wrist
     show again beyond it. The mask's axis stops at that instrument (its end not seen); the
     whole frame puts the origin back where the tube really ends."""
@@ -70,11 +70,7 @@ def test_a_tube_seen_again_past_an_instrument_across_it_is_placed_along_the_axis
     for frame in gt["frames"]:
         tool = cv2.imread(str(episode / "masks" / f"{frame['index']:06d}.png"), cv2.IMREAD_GRAYSCALE) == 1
         T = np.array(frame["T_camera_shaft"])
-        start, end = (camera.K @ (T[:3, 3] - s * T[:3, 2]) for s in (0.03, 0.0))
-        start, end = start[:2] / start[2], end[:2] / end[2]
-        distal = (end - start) / np.linalg.norm(end - start)
-        ys, xs = np.mgrid[: tool.shape[0], : tool.shape[1]]
-        past = (xs - start[0]) * distal[0] + (ys - start[1]) * distal[1]
+        past = past_line_across_shaft(T, camera.K, tool.shape)
         band = (past > 0) & (past < 40)
         axis = shaft_axis_from_mask(tool & ~band, camera.K, hidden=band)
         assert axis is not None and not axis.end_seen

@@ -66,7 +66,7 @@ def test_a_segmenters_ragged_edges_neither_flip_the_shaft_nor_end_it_early(synth
         assert np.linalg.norm(axis.origin - T[:3, 3]) < 0.004
 
 
-def test_a_tube_end_hidden_by_another_instrument_is_reported_as_a_bound(synth_episode):
+def test_a_tube_end_hidden_by_another_instrument_is_reported_as_a_bound(synth_episode, past_line_across_shaft):
     """Another instrument in front of the shaft's distal part: the tube seems to end where it
     disappears. The axis says its end was not seen, and its origin is short of the truth."""
     episode = synth_episode(frames=6, width=960, height=540, seed=9, instrument="mcs")
@@ -76,11 +76,7 @@ def test_a_tube_end_hidden_by_another_instrument_is_reported_as_a_bound(synth_ep
         tool = cv2.imread(str(episode / "masks" / f"{frame['index']:06d}.png"), cv2.IMREAD_GRAYSCALE) == 1
         T = np.array(frame["T_camera_shaft"])
         # A band 40 px wide across the shaft, 30 mm proximal of the shaft origin, hides everything beyond it.
-        start, end = (camera.K @ (T[:3, 3] - s * T[:3, 2]) for s in (0.03, 0.0))
-        start, end = start[:2] / start[2], end[:2] / end[2]
-        distal = (end - start) / np.linalg.norm(end - start)
-        ys, xs = np.mgrid[: tool.shape[0], : tool.shape[1]]
-        past = (xs - start[0]) * distal[0] + (ys - start[1]) * distal[1]
+        past = past_line_across_shaft(T, camera.K, tool.shape)
         occluder = (past > 0) & (past < 40)
         cut = tool & (past < 0)
         seen = shaft_axis_from_mask(tool, camera.K, hidden=occluder & ~tool)
