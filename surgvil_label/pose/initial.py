@@ -17,7 +17,7 @@ from surgvil_label.instruments import Instrument
 from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.frames import shaft_frames
 from surgvil_label.pose.optimize import Solution, refine
-from surgvil_label.pose.search import climb, crop_dice, repeat_targets
+from surgvil_label.pose.search import climb, crop_dice, repeat_targets, view_dice
 from surgvil_label.pose.shaft import ShaftAxis
 from surgvil_label.pose.targets import FrameViews, build_targets
 from surgvil_label.video import Camera
@@ -98,23 +98,17 @@ def _placed_along(instrument: Instrument, axis: ShaftAxis, view: FrameViews, fra
     Each position is scored by the best Dice over rolls and jaws (wrist straight). Where
     the other instrument hides every position alike, the nearest is kept.
     """
-    from surgvil_label.pose.losses import dice_loss
-    from surgvil_label.render import render
-
     jaws = np.array(JAW_FRACTIONS) * instrument.joint_limits["jaw"][1]
     grid = list(itertools.product(SHIFTS, ROLLS, jaws))
     origins = np.array([axis.origin + shift * axis.direction for shift, _, _ in grid])
     T = shaft_frames(origins, np.tile(axis.direction, (len(grid), 1)), np.array([g[1] for g in grid]))
     q = np.array([(0.0, 0.0, jaw) for _, _, jaw in grid])
-    device = config.device
-    mask = torch.as_tensor(view.frame_mask, device=device, dtype=torch.float32)
-    weight = torch.as_tensor(view.frame_weight, device=device, dtype=torch.float32)
-    with torch.no_grad():
-        rendered = render(instrument, torch.as_tensor(T, device=device, dtype=torch.float32),
-                          torch.as_tensor(q, device=device, dtype=torch.float32),
-                          torch.as_tensor(frame_K, device=device, dtype=torch.float32), *mask.shape,
-                          softness=config.softness, shade=False, depth=False)
-        scores = dice_loss(rendered.mask * weight, mask.expand_as(rendered.mask))
+
+    def tensor(a):
+        return torch.as_tensor(a, device=config.device, dtype=torch.float32)
+
+    scores = view_dice(instrument, tensor(T), tensor(q), tensor(frame_K), tensor(view.frame_mask),
+                       tensor(view.frame_weight), config)
     best = scores.reshape(len(SHIFTS), -1).min(dim=1).values
     shift = SHIFTS[int(torch.argmin(best))]
     return replace(axis, origin=axis.origin + shift * axis.direction)

@@ -34,16 +34,21 @@ STEP_PENALTY = 0.005  # loss per squared radian of step: a 24 deg step costs 0.0
 
 def crop_dice(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, targets: Targets, config: FitConfig) -> torch.Tensor:
     """1 - Dice in the (single-frame) target crop for every configuration (N, 4, 4), (N, 3)."""
+    return view_dice(instrument, T, q, targets.crop_K[0], targets.crop_mask[0], targets.crop_weight[0], config)
+
+
+def view_dice(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, K: torch.Tensor, mask: torch.Tensor,
+              weight: torch.Tensor, config: FitConfig) -> torch.Tensor:
+    """1 - Dice of every configuration in one view: intrinsics K (3, 3), observed mask and weight (H, W)."""
     from surgvil_label.pose.losses import dice_loss
     from surgvil_label.render import render
 
-    size = targets.crop_mask.shape[-1]
     scores = []
     with torch.no_grad():
         for i in range(0, len(T), CHUNK):
-            crop = render(instrument, T[i : i + CHUNK], q[i : i + CHUNK], targets.crop_K[0], size, size,
-                          softness=config.softness, shade=False, depth=False)
-            scores.append(dice_loss(crop.mask * targets.crop_weight[:1], targets.crop_mask[:1].expand_as(crop.mask)))
+            rendered = render(instrument, T[i : i + CHUNK], q[i : i + CHUNK], K, *mask.shape,
+                              softness=config.softness, shade=False, depth=False)
+            scores.append(dice_loss(rendered.mask * weight, mask.expand_as(rendered.mask)))
     return torch.cat(scores)
 
 
