@@ -1,15 +1,16 @@
 """Segmentation accuracy and speed on held-out synthetic episodes (seeds 800000+, never trained on).
 
     python benchmarks/segmentation.py [--episodes 4] [--frames 30] [--size 960x540] [--checkpoint CKPT] [--threads N]
-                                      [--poses] [--work-width W] [--needle-offset X] [--first-seed S]
+                                      [--poses] [--work-width W] [--needle-offset X] [--guide-radius R]
+                                      [--first-seed S]
 
 Prints tool and needle IoU per episode and over all frames (at the frame size), the
 needle centre and tangent errors from the first predicted mask, frames/s of the network
 alone at the working resolution and of the whole decode-resize-segment-upsample path,
 and with `--poses` the pose errors of fits from predicted masks beside fits from the
-ground-truth ones. `--work-width` and `--needle-offset` try the checkpoint at another
-resolution or needle offset; choose them on validation seeds (`--first-seed 200900`),
-not on these.
+ground-truth ones. `--work-width`, `--needle-offset` and `--guide-radius` try the
+checkpoint at another resolution, needle offset or guided filter (0: none); choose them
+on validation seeds (`--first-seed 200900`), not on these.
 """
 
 import argparse
@@ -70,6 +71,7 @@ def main() -> None:
     parser.add_argument("--poses", action="store_true", help="also fit every episode from predicted and true masks")
     parser.add_argument("--work-width", type=int, default=None, help="run the network at this width (default: the checkpoint's)")
     parser.add_argument("--needle-offset", type=float, default=None, help="the needle logit's offset (default: the checkpoint's)")
+    parser.add_argument("--guide-radius", type=int, default=None, help="the guided filter's radius (default: the checkpoint's)")
     parser.add_argument("--first-seed", type=int, default=BENCHMARK_SEEDS[0],
                         help=f"episodes' first seed (default {BENCHMARK_SEEDS[0]}, held out; validation seeds are 200000+)")
     args = parser.parse_args()
@@ -77,7 +79,7 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     width, height = (int(v) for v in args.size.split("x"))
     model = for_inference(load_segmenter(args.checkpoint))
-    model.config = model.config.overridden(args.work_width, args.needle_offset)
+    model.config = model.config.overridden(args.work_width, args.needle_offset, args.guide_radius)
     with tempfile.TemporaryDirectory() as tmp:
         folders, labels = [], []
         for k in range(args.episodes):

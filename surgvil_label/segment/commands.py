@@ -37,6 +37,9 @@ def add_commands(subparsers) -> None:
                             "(default: the --init checkpoint's, else 320)")
     train.add_argument("--needle-offset", type=float, default=None, metavar="X",
                        help="added to the needle's logit when segmenting (default: the --init checkpoint's, else 0)")
+    train.add_argument("--guide-radius", type=int, default=None, metavar="R",
+                       help="radius (px) of the guided filter that puts the upsampled masks on the frame's edges, "
+                            "0 for none (default: the --init checkpoint's, else 0)")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
     train.set_defaults(run=_train)
@@ -66,6 +69,7 @@ def _train(args) -> int:
                          seed=args.seed, workers=args.workers, threads=args.threads)
     report = train_segmenter(args.out, config, cache=args.frames, user_data=args.user_data, init=init,
                              work_width=args.work_width, needle_offset=args.needle_offset,
+                             guide_radius=args.guide_radius,
                              device=args.device, restart=args.restart, log=lambda line: print(line, flush=True))
     print(f"{args.out}: {report['trained']['train']['steps']} steps in {report['trained']['seconds']:.0f} s")
     return 0

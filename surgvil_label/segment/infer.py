@@ -18,7 +18,8 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 from surgvil_label.files import staged_dir
 from surgvil_label.segment.augment import pad_to_stride
 from surgvil_label.segment.data import to_working
-from surgvil_label.segment.model import Segmenter, load_segmenter
+from surgvil_label.segment.edges import guided_filter
+from surgvil_label.segment.model import Segmenter, SegmenterConfig, load_segmenter
 
 Progress = Callable[[int, int], None]
 
@@ -48,7 +49,8 @@ def predict_labels(model: Segmenter, frames: list[np.ndarray]) -> np.ndarray:
     """Labels (N, H, W) uint8 in {0 background, 1 tool, 2 needle} for RGB uint8 frames (N, H, W, 3) of one size.
 
     The logits, not the labels, are upsampled from the working size, so edges stay smooth
-    and sub-working-pixel structures (the needle's wire) keep their width.
+    and sub-working-pixel structures (the needle's wire) keep their width; with the
+    config's `guide_radius`, the probabilities then follow the frame's own edges.
     """
     h, w = frames[0].shape[:2]
     work_w, work_h = model.config.work_size(w, h)
@@ -57,8 +59,20 @@ def predict_labels(model: Segmenter, frames: list[np.ndarray]) -> np.ndarray:
     with torch.inference_mode():
         x = torch.from_numpy(batch).to(device).permute(0, 3, 1, 2).float()
         logits = model(x)[:, :, :work_h, :work_w]
-        logits = F.interpolate(logits, size=(h, w), mode="bilinear", align_corners=False)
-        return model.config.labels(logits).cpu().numpy()
+        # Frame by frame from here: a batch at the frame's size outgrows the CPU's caches.
+        return np.stack([_frame_labels(one[None], frame, model.config) for one, frame in zip(logits, frames)])
+
+
+def _frame_labels(logits: torch.Tensor, frame: np.ndarray, config: SegmenterConfig) -> np.ndarray:
+    """Labels (H, W) of one frame (H, W, 3) from its working-size logits (1, 3, h, w)."""
+    logits = F.interpolate(logits, size=frame.shape[:2], mode="bilinear", align_corners=False)
+    if config.guide_radius:
+        guide = torch.from_numpy(frame).to(logits.device).float().mean(dim=2)[None, None] / 255.0
+        # The filter is linear and keeps sums, so the background is what the other two leave.
+        foreground = guided_filter(guide, logits.softmax(dim=1)[:, 1:], config.guide_radius, config.guide_eps)
+        # Its local linear fit can overshoot [0, 1] a little at strong edges.
+        logits = torch.cat([1 - foreground.sum(dim=1, keepdim=True), foreground], dim=1).clamp_min(1e-6).log()
+    return config.labels(logits)[0].cpu().numpy()
 
 
 def segment_frames(model: Segmenter, frames: Iterable[np.ndarray], batch_size: int = 8) -> Iterator[np.ndarray]:

@@ -42,6 +42,13 @@ class SegmenterConfig:
     # (`TrainConfig.class_weights`), which inflates its odds: the thin wire and thread come
     # out a pixel too wide, and false needle pixels appear on jaw tips.
     needle_offset: float = 0.0
+    # Radius (frame pixels) of the guided filter (He et al. 2010) that smooths the upsampled
+    # class probabilities along the frame's own edges; 0 upsamples bilinearly alone. At the
+    # working size the thread is about a pixel wide and an edge is placed to a working pixel:
+    # the filter puts both back on the frame's edges. `guide_eps` is its regularisation, in
+    # squared RGB units of [0, 1]: local contrast below its square root is smoothed over.
+    guide_radius: int = 0
+    guide_eps: float = 0.01
 
     def __post_init__(self):
         if not 0.25 <= self.width_mult <= 1.5:
@@ -52,6 +59,9 @@ class SegmenterConfig:
             raise ValueError(f"decoder_channels needs 5 positive widths (strides 16..1), got {self.decoder_channels}")
         if not -20.0 <= self.needle_offset <= 20.0:
             raise ValueError(f"needle_offset must be a logit offset in [-20, 20], got {self.needle_offset}")
+        if not 0 <= self.guide_radius <= 16 or not self.guide_eps > 0:
+            raise ValueError(f"guide_radius must be in [0, 16] pixels and guide_eps > 0, got {self.guide_radius}, "
+                             f"{self.guide_eps}")
         object.__setattr__(self, "decoder_channels", tuple(int(c) for c in self.decoder_channels))
 
     def work_size(self, width: int, height: int) -> tuple[int, int]:
@@ -64,17 +74,21 @@ class SegmenterConfig:
     @classmethod
     def from_dict(cls, d: dict) -> SegmenterConfig:
         return cls(float(d["width_mult"]), int(d["work_width"]), tuple(d["decoder_channels"]),
-                   float(d.get("needle_offset", 0.0)))
+                   float(d.get("needle_offset", 0.0)), int(d.get("guide_radius", 0)), float(d.get("guide_eps", 0.01)))
 
-    def overridden(self, work_width: int | None = None, needle_offset: float | None = None) -> SegmenterConfig:
+    def overridden(self, work_width: int | None = None, needle_offset: float | None = None,
+                   guide_radius: int | None = None) -> SegmenterConfig:
         """This config with the given fields replaced (None keeps a field)."""
-        given = {"work_width": work_width, "needle_offset": needle_offset}
+        given = {"work_width": work_width, "needle_offset": needle_offset, "guide_radius": guide_radius}
         return replace(self, **{k: v for k, v in given.items() if v is not None})
 
     def labels(self, logits: torch.Tensor) -> torch.Tensor:
-        """Labels (N, H, W) uint8 from logits (N, 3, H, W), the needle's logit offset applied."""
-        offset = torch.tensor([0.0, 0.0, self.needle_offset], dtype=logits.dtype, device=logits.device)
-        return (logits + offset[:, None, None]).argmax(dim=1).to(torch.uint8)
+        """Labels (N, H, W) uint8 from logits or log-probabilities (N, 3, H, W), the needle's offset applied."""
+        # The argmax of three, written out: torch's argmax across the channels of an (N, C, H, W)
+        # tensor is a strided reduction, ~30x slower on the CPU at a frame's size.
+        background, tool, needle = logits.unbind(dim=1)
+        labels = torch.where(needle + self.needle_offset > torch.maximum(background, tool), 2, (tool > background).int())
+        return labels.to(torch.uint8)
 
 
 def _divisible(channels: float, by: int = 8) -> int:
