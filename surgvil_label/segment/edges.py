@@ -5,8 +5,8 @@ wide and an edge is placed to a working pixel; upsampled bilinearly, both come o
 blurred. The guided filter (He, Sun and Tang, "Guided Image Filtering", 2010) fits, in
 each small window, the probabilities as a linear function of the frame's brightness, so
 they step where the frame does. kornia has it (`kornia.filters.guided_blur`), but its box
-means are convolutions that take about 0.8 s per 960x540 frame on this 2-core CPU, thirty
-times the network; shifted sums take a few milliseconds and work on any device.
+means are convolutions: about 0.8 s per 960x540 frame on a 2-core CPU, over twenty times
+the network. Box means as shifted sums take the whole filter to about 20 ms there, on any device.
 """
 
 from __future__ import annotations
