@@ -36,7 +36,8 @@ def add_commands(subparsers) -> None:
                        help="width (px, a multiple of 32) frames are trained and segmented at "
                             "(default: the --init checkpoint's, else 320)")
     train.add_argument("--needle-offset", type=float, default=None, metavar="X",
-                       help="added to the needle's logit when segmenting (default: the --init checkpoint's, else 0)")
+                       help="added to the needle's logit (log-probability with the guided filter) when segmenting "
+                            "(default: the --init checkpoint's, else 0)")
     train.add_argument("--guide-radius", type=int, default=None, metavar="R",
                        help="radius (px) of the guided filter that puts the upsampled masks on the frame's edges, "
                             "0 for none (default: the --init checkpoint's, else 0)")

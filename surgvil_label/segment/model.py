@@ -46,7 +46,7 @@ class SegmenterConfig:
     # class probabilities along the frame's own edges; 0 upsamples bilinearly alone. At the
     # working size the thread is about a pixel wide and an edge is placed to a working pixel:
     # the filter puts both back on the frame's edges. `guide_eps` is its regularisation, in
-    # squared RGB units of [0, 1]: local contrast below its square root is smoothed over.
+    # squared units of the frame's brightness (0 to 1): contrast below its square root is smoothed over.
     guide_radius: int = 0
     guide_eps: float = 0.01
 
