@@ -63,6 +63,7 @@ def _serve(args) -> int:
     print(f"surgvil-label: API on http://{settings.host}:{settings.port} (docs at /docs), data in {settings.data_dir}",
           flush=True)
     viewer = _start_viewer(settings)
+    _exit_cleanly_on_sigterm()
     try:
         uvicorn.run(create_app(settings, viewer), host=settings.host, port=settings.port, log_level="warning")
     finally:
@@ -71,6 +72,17 @@ def _serve(args) -> int:
         if worker is not None:
             _stop_worker(worker)
     return 0
+
+
+def _exit_cleanly_on_sigterm() -> None:
+    """uvicorn re-raises the SIGTERM it stopped on once it has shut down; with the default handler that kills
+    `serve` before its `finally` stops the worker, which then, orphaned, waits out its running stage alone."""
+    import signal
+
+    def stop(signum, frame):
+        raise SystemExit(0)
+
+    signal.signal(signal.SIGTERM, stop)
 
 
 def _start_viewer(settings: Settings):

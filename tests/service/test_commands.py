@@ -78,6 +78,7 @@ def test_serve_starts_the_api_and_a_worker_prints_an_admin_token_once_and_upload
     finally:
         serve.terminate()
         serve.wait(timeout=60)
+    assert serve.returncode == 0  # stopped by its own shutdown, which stops the worker, not killed by the signal
     wait_for(lambda: not os.path.exists(f"/proc/{worker}"), 30, "the worker to stop with serve")
     again = start()
     try:
