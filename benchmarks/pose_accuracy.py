@@ -2,9 +2,10 @@
 
     python benchmarks/pose_accuracy.py [--episodes 2] [--frames 60] [--device cpu]
                                        [--tools 1,2] [--masks true|predicted] [--checkpoint CKPT]
+                                       [--first-seed 700000]
 
 Seeds 700000-700999 are held out: settings are chosen on development seeds 600000-600999
-and calibrated on 900000-900999. With `--tools 2` (or 3) the other instruments cross
+(`--first-seed 600000`) and calibrated on 900000-900999. With `--tools 2` (or 3) the other instruments cross
 and occlude the primary one: the masks of every instrument go through the instances
 stage, with the target given as a click on the primary instrument in the first frame,
 as a user would, and the fit sees the target alone. The primary tool's motion does not
@@ -41,6 +42,8 @@ def main() -> None:
     parser.add_argument("--tools", default="1", help="instruments in view, e.g. 1 or 1,2")
     parser.add_argument("--masks", choices=("true", "predicted"), default="true")
     parser.add_argument("--checkpoint", type=Path, default=None, help="segmenter for --masks predicted (default: the shipped one)")
+    parser.add_argument("--first-seed", type=int, default=HELD_OUT_SEED,
+                        help="the needle driver's first seed; the scissors' is 100 on (600000: development)")
     parser.add_argument("--instances", choices=("tracked", "true"), default="tracked",
                         help="with several tools: the instances stage's split, or the generator's")
     args = parser.parse_args()
@@ -62,7 +65,7 @@ def run(tools: int, args) -> tuple[dict, float, int]:
     with tempfile.TemporaryDirectory() as tmp:
         for instrument in ("lnd", "mcs"):
             for k in range(args.episodes):
-                seed = HELD_OUT_SEED + 100 * (instrument == "mcs") + k
+                seed = args.first_seed + 100 * (instrument == "mcs") + k
                 episode = Path(tmp) / f"{instrument}-{seed}-{tools}"
                 synthesize_episode(episode, SynthConfig(instrument=instrument, frames=args.frames, seed=seed, tools=tools))
                 masks = episode / "masks"

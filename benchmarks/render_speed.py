@@ -10,7 +10,8 @@ renders (surgvil_label/pose/optimize.py): B=8 wrist crops of 64x64, unshaded and
 (backward through mask, and image when shaded), and B=8 whole frames downscaled 16x to
 60x33 (unshaded); each fresh, and with the winners of an earlier render reused (`winners=`),
 as three of every four fitting steps render; as the fit renders them, without depth and
-recomputing only the pixels near the silhouette's edge (`FitConfig.band_px`).
+recomputing only the pixels near the silhouette's edge (`FitConfig.band_px`). Last, the
+shaded crop and the frame together, as one fitting step renders them (`render_views`).
 """
 
 import argparse
@@ -23,7 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from surgvil_label.instruments import load_instrument
 from surgvil_label.pose.config import FitConfig
-from surgvil_label.render import crop_intrinsics, render
+from surgvil_label.render import View, crop_intrinsics, render, render_views
 
 BATCHES = (1, 8)
 SIZES = (64, 96, 128, 256)
@@ -82,6 +83,27 @@ def print_fitting_cases(box: torch.Tensor, repeats: int) -> None:
 
             fresh, reused = median_ms(forward_backward, repeats), median_ms(lambda: forward_backward(winners), repeats)
             print(f"{name:10s} {label:22s} {fresh:8.1f} {reused:8.1f}")
+        print_step_views(instrument, T, joints, box, repeats)
+
+
+def print_step_views(instrument, T: torch.Tensor, joints: torch.Tensor, box: torch.Tensor, repeats: int) -> None:
+    """The shaded crop and the frame as one fitting step renders them: together (`render_views`), the
+    geoms posed once for both (`instrument.posed`)."""
+    (_, crop_K, size, _, _), _, (_, frame_K, h, w, _) = fitting_cases(box)
+    with torch.no_grad():
+        winners = [render(instrument, T, joints, K, hh, ww, softness=FIT_SOFTNESS, shade=False).winners
+                   for K, hh, ww in ((crop_K, size, size), (frame_K, h, w))]
+
+    def forward_backward(reuse=(None, None)):
+        _, geoms = instrument.posed(T, joints)
+        crop, frame = render_views(instrument, T, joints, [
+            View(crop_K, size, size, shade=True, depth=False, winners=reuse[0]),
+            View(frame_K, h, w, shade=False, depth=False, winners=reuse[1]),
+        ], softness=FIT_SOFTNESS, band=FIT_BAND, geom_poses=geoms)
+        (crop.mask.mean() + crop.image.mean() + frame.mask.mean()).backward()
+
+    fresh, reused = median_ms(forward_backward, repeats), median_ms(lambda: forward_backward(winners), repeats)
+    print(f"{instrument.name:10s} {'shaded crop + frame':22s} {fresh:8.1f} {reused:8.1f}")
 
 
 def main() -> None:

@@ -34,8 +34,12 @@ def link_poses(instrument: Instrument, T_camera_shaft: torch.Tensor, joints: tor
 
 def geom_poses(instrument: Instrument, T_camera_shaft: torch.Tensor, joints: torch.Tensor) -> torch.Tensor:
     """Poses of every geom in the camera frame: (B, 4, 4), (B, 3) -> (B, G, 4, 4)."""
-    consts = _constants(instrument, T_camera_shaft.device, T_camera_shaft.dtype)
-    links = link_poses(instrument, T_camera_shaft, joints)
+    return geoms_of_links(instrument, link_poses(instrument, T_camera_shaft, joints))
+
+
+def geoms_of_links(instrument: Instrument, links: torch.Tensor) -> torch.Tensor:
+    """Poses of every geom from those of the links (B, L, 4, 4) -> (B, G, 4, 4)."""
+    consts = _constants(instrument, links.device, links.dtype)
     return links[:, consts["geom_link"]] @ consts["T_link_geom"]
 
 

@@ -95,6 +95,13 @@ class Instrument:
 
         return link_poses(self, T_camera_shaft, joints)
 
+    def posed(self, T_camera_shaft, joints):
+        """(link poses (B, L, 4, 4), geom poses (B, G, 4, 4)) from one pass down the tree."""
+        from surgvil_label.instruments.kinematics import geoms_of_links, link_poses
+
+        links = link_poses(self, T_camera_shaft, joints)
+        return links, geoms_of_links(self, links)
+
     def tool_pose(self, T_camera_shaft, joints):
         """T_camera_tool (B, 4, 4): origin on the yaw axis, z the jaw bisector."""
         return self.link_poses(T_camera_shaft, joints)[:, self.tool_link]

@@ -15,7 +15,8 @@ recomputes only theirs. Pixels whose winner has changed since then are slightly 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
 
 import torch
 from torch import Tensor
@@ -72,6 +73,7 @@ def render(
     depth: bool = True,
     winners: Winners | None = None,
     band: float | None = None,
+    geom_poses: Tensor | None = None,
 ) -> Rendering:
     """Renders the instrument in configurations (T_camera_shaft, joints) through K.
 
@@ -91,46 +93,104 @@ def render(
             of the winners' silhouette edge. Farther pixels keep the winners' distance,
             without gradient: their mask is saturated (0 or 1 to within
             sigmoid(-band / softness)) unless the poses have moved that far since.
+        geom_poses: (B, G, 4, 4) `instrument.forward_kinematics(T_camera_shaft, joints)`,
+            where the caller has them already (from `instrument.posed`, whose link poses
+            it needs too).
     Returns:
         A Rendering in T_camera_shaft's dtype and device, differentiable w.r.t.
         T_camera_shaft, joints and K.
     """
-    K = _check_inputs(T_camera_shaft, joints, K, height, width, softness)
-    B, P, dtype = T_camera_shaft.shape[0], height * width, T_camera_shaft.dtype
+    view = View(K, height, width, shade, depth, winners)
+    return render_views(instrument, T_camera_shaft, joints, [view], softness=softness, band=band,
+                        geom_poses=geom_poses)[0]
+
+
+@dataclass(frozen=True)
+class View:
+    """One window for `render_views`: `render`'s arguments of the same names."""
+
+    K: Tensor
+    height: int
+    width: int
+    shade: bool = True
+    depth: bool = True
+    winners: Winners | None = None
+
+
+def render_views(instrument: Instrument, T_camera_shaft: Tensor, joints: Tensor, views: Sequence[View], *,
+                 softness: float = 0.5, band: float | None = None, geom_poses: Tensor | None = None) -> list[Rendering]:
+    """`render` of several windows of the same configurations, one Rendering per view.
+
+    The views' pixels go through the differentiable pass together: that pass is a few
+    hundred small tensor operations whatever the pixel count, so on a CPU a second view
+    rendered apart (the fit's whole-frame view beside its wrist crop) cost nearly as
+    much as the first.
+    """
+    B, dtype = T_camera_shaft.shape[0], T_camera_shaft.dtype
+    Ks = [_check_inputs(T_camera_shaft, joints, v.K, v.height, v.width, softness).to(dtype).expand(B, 3, 3)
+          for v in views]
     table = geom_table(instrument, T_camera_shaft.device, dtype)
-    K = K.to(dtype).expand(B, 3, 3)
-    poses = instrument.forward_kinematics(T_camera_shaft, joints.to(dtype))[:, table.order]
-    K_inv = torch.linalg.inv(K)
-    rays = (K_inv @ pixel_grid(height, width, T_camera_shaft)).transpose(1, 2).reshape(B * P, 3)  # camera frame
-    focal = 0.5 * (K[:, 0, 0] + K[:, 1, 1])
-    fresh = winners is None
-    if fresh:
-        with torch.no_grad():
-            winners = _all_pairs(poses, K_inv, height, width, table)
-    elif winners.geom.shape != (B * P,):
-        raise ValueError(f"winners are of {winners.geom.shape[0]} pixels, this rendering has {B * P}")
+    if geom_poses is None:
+        geom_poses = instrument.forward_kinematics(T_camera_shaft, joints.to(dtype))
+    elif geom_poses.shape != (B, len(instrument.geoms), 4, 4):
+        raise ValueError(f"geom_poses must be (B, G, 4, 4) = ({B}, {len(instrument.geoms)}, 4, 4), "
+                         f"got {tuple(geom_poses.shape)}")
+    poses = geom_poses[:, table.order]
+    parts = [_view_rays(poses, K, v, table) for K, v in zip(Ks, views)]
+    rays, pixel_scale, batch = (_joined([part[i] for part in parts]) for i in range(3))
+    winners = _joined_winners([part[3] for part in parts])
     geom_frames = _geom_frames(poses)
 
-    pixel_scale = focal.repeat_interleave(P) / rays[:, 2]  # pixels per metre at t = 1
-    needs_grad = torch.is_grad_enabled() and any(x.requires_grad for x in (T_camera_shaft, joints, K))
-    if needs_grad or not fresh:
+    needs_grad = torch.is_grad_enabled() and any(x.requires_grad for x in (T_camera_shaft, joints, *Ks))
+    if needs_grad or any(v.winners is not None for v in views):
         near = None if band is None else (winners.distance * pixel_scale).abs() < band
-        distance = _recompute_distance(geom_frames, rays, winners, table, near)
+        distance = _recompute_distance(geom_frames, rays, batch, winners, table, near)
     else:
         distance = winners.distance
-    signed = (distance * pixel_scale).reshape(B, height, width)
-    if shade or depth:
-        surface, image = _surfaces(geom_frames, rays, winners, table, shade)
-        surface = surface.reshape(B, height, width)
-    else:
-        surface, image = None, rays.new_zeros(B * P, 3)
-    return Rendering(
-        mask=torch.sigmoid(-signed / softness),
-        depth=surface,
-        image=image.reshape(B, height, width, 3).permute(0, 3, 1, 2),
-        signed_distance=signed,
-        winners=winners,
-    )
+    traced = [v.shade or v.depth for v in views]
+    surface = image = None
+    if any(traced):
+        only = None if all(traced) else torch.cat([torch.full_like(part[2], t, dtype=torch.bool)
+                                                    for part, t in zip(parts, traced)])
+        surface, image = _surfaces(geom_frames, rays, batch, winners, table, any(v.shade for v in views), only)
+    renderings, start = [], 0
+    for v, part, t in zip(views, parts, traced):
+        n = B * v.height * v.width
+        signed = (distance[start : start + n] * pixel_scale[start : start + n]).reshape(B, v.height, v.width)
+        colour = image[start : start + n] if v.shade else rays.new_zeros(n, 3)
+        renderings.append(Rendering(
+            mask=torch.sigmoid(-signed / softness),
+            depth=surface[start : start + n].reshape(B, v.height, v.width) if t else None,
+            image=colour.reshape(B, v.height, v.width, 3).permute(0, 3, 1, 2),
+            signed_distance=signed,
+            winners=part[3],
+        ))
+        start += n
+    return renderings
+
+
+def _view_rays(poses: Tensor, K: Tensor, view: View, table: GeomTable):
+    """One view's camera-frame rays (B*P, 3), pixels per metre at t = 1 (B*P,), batch index (B*P,) and winners."""
+    B, P = K.shape[0], view.height * view.width
+    K_inv = torch.linalg.inv(K)
+    rays = (K_inv @ pixel_grid(view.height, view.width, K)).transpose(1, 2).reshape(B * P, 3)
+    focal = 0.5 * (K[:, 0, 0] + K[:, 1, 1])
+    winners = view.winners
+    if winners is None:
+        with torch.no_grad():
+            winners = _all_pairs(poses, K_inv, view.height, view.width, table)
+    elif winners.geom.shape != (B * P,):
+        raise ValueError(f"winners are of {winners.geom.shape[0]} pixels, this rendering has {B * P}")
+    batch = torch.arange(B, device=K.device).repeat_interleave(P)
+    return rays, focal.repeat_interleave(P) / rays[:, 2], batch, winners
+
+
+def _joined(tensors: list[Tensor]) -> Tensor:
+    return tensors[0] if len(tensors) == 1 else torch.cat(tensors)
+
+
+def _joined_winners(winners: list[Winners]) -> Winners:
+    return Winners(*(_joined([getattr(w, f.name) for w in winners]) for f in fields(Winners)))
 
 
 def _all_pairs(poses: Tensor, K_inv: Tensor, height: int, width: int, table: GeomTable) -> Winners:
@@ -197,16 +257,16 @@ def _merge(best, distance: Tensor, candidate: Tensor, entry: Tensor, offset: int
     )
 
 
-def _local_rays(geom_frames: Tensor, rays: Tensor, pixels: Tensor, geoms: Tensor, table: GeomTable):
-    """Rays of the given flat pixels (N,) in the frames of the given sorted geoms (N,).
+def _local_rays(geom_frames: Tensor, rays: Tensor, batch: Tensor, pixels: Tensor, geoms: Tensor, table: GeomTable):
+    """Rays of the given flat pixels (N,) in the frames of the given sorted geoms (N,);
+    `batch` (B*P,) is each pixel's configuration.
 
     geom_frames: (B*G, 12) rows R_camera_geom (row-major) and the camera centre in the
     geom frame. Returns o, d (geom-frame (x, y, z) tuples), dd = |d|^2, the size tuple,
     the (N, 9) rotations and the (N, 3) camera-frame directions.
     """
     G = table.size.shape[0]
-    P = rays.shape[0] // (geom_frames.shape[0] // G)
-    frame = geom_frames.index_select(0, (pixels // P) * G + geoms)
+    frame = geom_frames.index_select(0, batch.index_select(0, pixels) * G + geoms)
     ray = rays.index_select(0, pixels)
     R, o = frame[:, :9], frame[:, 9:].unbind(1)
     r = ray.unbind(1)
@@ -223,7 +283,7 @@ def _geom_frames(poses: Tensor) -> Tensor:
     return torch.cat([R.flatten(2), origin], dim=2).flatten(0, 1)
 
 
-def _recompute_distance(geom_frames: Tensor, rays: Tensor, winners: Winners, table: GeomTable,
+def _recompute_distance(geom_frames: Tensor, rays: Tensor, batch: Tensor, winners: Winners, table: GeomTable,
                         near: Tensor | None = None) -> Tensor:
     """(B*P,) signed distance / t of each pixel's winning geom and candidate, with autograd;
     only where `near` (B*P,) bool, if given, the winners' distance elsewhere."""
@@ -233,7 +293,7 @@ def _recompute_distance(geom_frames: Tensor, rays: Tensor, winners: Winners, tab
         primitive = PRIMITIVES[kind]
         chosen = kind_of_pixel == KIND_ORDER.index(kind)
         pixels = torch.nonzero(chosen if near is None else chosen & near)[:, 0]
-        o, d, dd, size, _, _ = _local_rays(geom_frames, rays, pixels, winners.geom[pixels], table)
+        o, d, dd, size, _, _ = _local_rays(geom_frames, rays, batch, pixels, winners.geom[pixels], table)
         ts, _ = primitive.trace(o, d, dd, size)
         t = torch.stack(ts, 1).gather(1, winners.candidate[pixels, None])[:, 0]
         values_all.append(primitive.sdf(along(o, t, d), size) / t)
@@ -243,15 +303,17 @@ def _recompute_distance(geom_frames: Tensor, rays: Tensor, winners: Winners, tab
     return base.index_copy(0, torch.cat(pixels_all), values)
 
 
-def _surfaces(geom_frames: Tensor, rays: Tensor, winners: Winners, table: GeomTable, shade: bool):
-    """(B*P,) depth and (B*P, 3) colour of each pixel's front-most geom; 0 where none."""
+def _surfaces(geom_frames: Tensor, rays: Tensor, batch: Tensor, winners: Winners, table: GeomTable, shade: bool,
+              only: Tensor | None = None):
+    """(B*P,) depth and (B*P, 3) colour of each pixel's front-most geom; 0 where none, or not `only` (B*P,) bool."""
     pixels_all, depths, colours = [], [], []
     kind_of_pixel = table.kind[winners.front]
+    hit = winners.hit if only is None else winners.hit & only
     for kind, _ in table.groups:
         primitive = PRIMITIVES[kind]
-        pixels = torch.nonzero(winners.hit & (kind_of_pixel == KIND_ORDER.index(kind)))[:, 0]
+        pixels = torch.nonzero(hit & (kind_of_pixel == KIND_ORDER.index(kind)))[:, 0]
         geoms = winners.front[pixels]
-        o, d, dd, size, R, ray = _local_rays(geom_frames, rays, pixels, geoms, table)
+        o, d, dd, size, R, ray = _local_rays(geom_frames, rays, batch, pixels, geoms, table)
         _, t = primitive.trace(o, d, dd, size)
         # With reused winners a ray may have moved off its front geom since: no surface there.
         still = torch.isfinite(t)

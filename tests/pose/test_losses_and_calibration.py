@@ -42,6 +42,22 @@ def test_ssim_loss_equals_kornias_ssim_of_the_blurred_composite_with_its_gradien
             torch.testing.assert_close(g_ours, g_expected, atol=1e-12, rtol=1e-9)
 
 
+def test_se3_exp_equals_kornias_with_its_gradient():
+    from kornia.geometry.liegroup import Se3
+
+    from surgvil_label.pose.optimize import se3_exp
+
+    xi = torch.cat([torch.zeros(1, 6), torch.randn(7, 6, generator=torch.Generator().manual_seed(0))]).double()
+    xi[1:, 3:] *= 1.5  # rotations up to a few radians
+    xi.requires_grad_(True)
+    ours, theirs = se3_exp(xi), Se3.exp(xi).matrix()
+    assert torch.allclose(ours, theirs, atol=1e-12)
+    weights = torch.randn(8, 4, 4, dtype=torch.float64)
+    (grad_ours,) = torch.autograd.grad((ours * weights).sum(), xi)
+    (grad_theirs,) = torch.autograd.grad((theirs * weights).sum(), xi)
+    assert torch.allclose(grad_ours, grad_theirs, atol=1e-10)
+
+
 def test_temporal_loss_penalises_acceleration_not_velocity():
     steady = torch.eye(4).repeat(5, 1, 1)
     steady[:, 0, 3] = torch.arange(5) * 0.002

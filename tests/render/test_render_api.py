@@ -7,7 +7,7 @@ import torch
 import torch.nn.functional as F
 
 from surgvil_label.instruments import load_instrument
-from surgvil_label.render import Rendering, crop_intrinsics, render
+from surgvil_label.render import Rendering, View, crop_intrinsics, render, render_views
 
 K_FULL = torch.tensor([[110.0, 0.0, 31.5], [0.0, 110.0, 23.5], [0.0, 0.0, 1.0]])
 H, W = 48, 64
@@ -224,3 +224,50 @@ def test_without_depth_or_shading_no_surface_is_traced():
     torch.testing.assert_close(bare.mask, full.mask)
     shaded = render(instrument, T, joints, K_FULL, H, W, depth=False)  # shading traces the surface anyway
     torch.testing.assert_close(shaded.depth, full.depth)
+
+
+def test_given_geom_poses_render_as_the_instrument_poses_them_and_keep_the_gradient():
+    instrument = load_instrument("lnd")
+    T, joints = pose()
+    T.requires_grad_(True)
+    links, geoms = instrument.posed(T, joints)
+    assert torch.equal(links[:, instrument.tool_link], instrument.tool_pose(T, joints))
+    own = render(instrument, T, joints, K_FULL, H, W)
+    given = render(instrument, T, joints, K_FULL, H, W, geom_poses=geoms)
+    for a, b in ((own.mask, given.mask), (own.depth, given.depth), (own.image, given.image)):
+        assert torch.equal(a, b)
+    (grad_own,) = torch.autograd.grad(own.mask.sum(), T)
+    (grad_given,) = torch.autograd.grad(given.mask.sum(), T)
+    assert torch.equal(grad_own, grad_given) and grad_own.abs().sum() > 0
+    with pytest.raises(ValueError, match="geom_poses must be"):
+        render(instrument, T, joints, K_FULL, H, W, geom_poses=geoms[:, :2])
+
+
+def test_views_rendered_together_equal_views_rendered_apart_with_their_gradients():
+    """The fit's two views in one pass: a shaded crop and an unshaded, untraced whole frame,
+    in a batch of two, fresh and with reused winners, recomputed only near the edge."""
+    instrument = load_instrument("mcs")
+    T, joints = pose()
+    T, joints = T.repeat(2, 1, 1), joints.repeat(2, 1) + torch.tensor([[0.0], [0.1]])
+    crop_K = crop_intrinsics(K_FULL, torch.tensor([16.0, 8.0, 48.0, 40.0]), 32, 32)[0]
+    T.requires_grad_(True)
+    views = [View(crop_K, 32, 32, shade=True, depth=False), View(K_FULL, H, W, shade=False, depth=False)]
+    first = render_views(instrument, T, joints, views, softness=0.25)
+    reused = [View(v.K, v.height, v.width, v.shade, v.depth, winners=r.winners) for v, r in zip(views, first)]
+    for case in (views, reused):
+        together = render_views(instrument, T, joints, case, softness=0.25, band=12.0)
+        apart = [render(instrument, T, joints, v.K, v.height, v.width, softness=0.25, shade=v.shade, depth=v.depth,
+                        winners=v.winners, band=12.0) for v in case]
+        for a, b in zip(together, apart):
+            assert torch.equal(a.mask, b.mask) and torch.equal(a.image, b.image)
+            assert (a.depth is None) == (b.depth is None)
+        assert together[0].depth is not None and together[1].depth is None  # shading traces, the frame does not
+        assert (together[1].image == 0).all() and (together[0].image.sum(1) > 0).any()
+        weights = [torch.rand(r.mask.shape, generator=torch.Generator().manual_seed(1)) for r in together]
+
+        def loss(renderings):
+            return sum((r.mask * w).sum() for r, w in zip(renderings, weights)) + renderings[0].image.sum()
+
+        (grad_together,) = torch.autograd.grad(loss(together), T)
+        (grad_apart,) = torch.autograd.grad(loss(apart), T)
+        torch.testing.assert_close(grad_together, grad_apart, rtol=1e-5, atol=1e-5 * grad_apart.abs().max().item())
