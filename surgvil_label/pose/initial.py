@@ -16,8 +16,8 @@ import torch
 from surgvil_label.instruments import Instrument
 from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.frames import shaft_frames
-from surgvil_label.pose.optimize import Solution, refine
-from surgvil_label.pose.search import climb, crop_dice, repeat_targets, view_dice
+from surgvil_label.pose.optimize import Solution, Targets, refine
+from surgvil_label.pose.search import PIXELS_PER_RENDER, climb, crop_dice, repeat_targets, view_dice
 from surgvil_label.pose.shaft import ShaftAxis
 from surgvil_label.pose.targets import FrameViews, build_targets
 from surgvil_label.video import Camera
@@ -63,8 +63,21 @@ def fit_first_frame(instrument: Instrument, axis: ShaftAxis, view: FrameViews, c
     return Solution(*(getattr(solution, f.name)[k : k + 1] for f in fields(Solution)))
 
 
-def _cat(a: Solution, b: Solution) -> Solution:
-    return Solution(*(torch.cat([getattr(a, f.name), getattr(b, f.name)]) for f in fields(Solution)))
+def _cat(*solutions: Solution) -> Solution:
+    return Solution(*(torch.cat([getattr(s, f.name) for s in solutions]) for f in fields(Solution)))
+
+
+def _refined_apart(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, targets: Targets, config: FitConfig,
+                   iterations: int) -> Solution:
+    """`refine` of configurations (N, ...) of one frame's targets, in batches of about PIXELS_PER_RENDER pixels.
+
+    Without the temporal term the configurations do not interact, so the batches give the
+    same result as one; 48 hypotheses in the coarse crop took 1.9 s as one batch, 1.2 s as two.
+    """
+    pixels = targets.crop_mask[0].numel() + targets.frame_mask[0].numel()
+    size = -(-len(T) // max(1, round(len(T) * pixels / PIXELS_PER_RENDER)))
+    return _cat(*(refine(instrument, T[i : i + size], q[i : i + size], repeat_targets(targets, len(T[i : i + size])),
+                         config, iterations) for i in range(0, len(T), size)))
 
 
 def _searched(instrument: Instrument, axis: ShaftAxis, view: FrameViews, camera: Camera, frame_K: np.ndarray,
@@ -82,10 +95,10 @@ def _searched(instrument: Instrument, axis: ShaftAxis, view: FrameViews, camera:
     # the best few fully.
     first = FitConfig(**{**config.__dict__, "temporal_weight": 0.0})
     best = torch.argsort(scores)[: 6 * config.hypotheses_kept]
-    brief = refine(instrument, T_t[best], q_t[best], repeat_targets(coarse, len(best)), first, config.first_iterations // 4)
+    brief = _refined_apart(instrument, T_t[best], q_t[best], coarse, first, config.first_iterations // 4)
     best = torch.argsort(brief.loss)[: config.hypotheses_kept]
-    solution = refine(instrument, brief.T_camera_shaft[best], brief.joints[best], repeat_targets(targets, len(best)), first,
-                      config.first_iterations)
+    solution = _refined_apart(instrument, brief.T_camera_shaft[best], brief.joints[best], targets, first,
+                              config.first_iterations)
     if float(solution.iou.max()) < WELL_EXPLAINED_IOU:
         solution = _climbed(instrument, solution, coarse, targets, first)
     return solution
@@ -122,5 +135,5 @@ def _climbed(instrument, solution: Solution, coarse, targets, config: FitConfig)
     similar loss are more often the wrong twin than a better fit.
     """
     climbed = [climb(instrument, T, q, coarse, targets, config) for T, q in zip(solution.T_camera_shaft, solution.joints)]
-    return refine(instrument, torch.stack([t for t, _ in climbed]), torch.stack([q for _, q in climbed]),
-                  repeat_targets(targets, len(climbed)), config, config.first_iterations // 2)
+    return _refined_apart(instrument, torch.stack([t for t, _ in climbed]), torch.stack([q for _, q in climbed]),
+                          targets, config, config.first_iterations // 2)

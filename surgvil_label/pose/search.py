@@ -18,7 +18,10 @@ from surgvil_label.instruments import Instrument
 from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.optimize import Targets
 
-CHUNK = 256  # hypotheses per render call, bounds memory
+# Pixels per render call where many configurations are scored or refined apart. Larger
+# calls outgrow the CPU's caches: at 64k pixels the first frame's 9000 hypotheses (32x32
+# crops) were scored in 1.9 s, at 256 hypotheses (262k pixels) in 2.6 s, to the same bits.
+PIXELS_PER_RENDER = 65536
 WRIST_STEPS = np.radians([-24.0, -12.0, 0.0, 12.0, 24.0])
 JAW_STEPS = np.radians([-20.0, -10.0, 0.0, 10.0, 20.0])
 ROLL_STEPS = np.radians([-12.0, 0.0, 12.0])
@@ -44,9 +47,10 @@ def view_dice(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, K: torch
     from surgvil_label.render import render
 
     scores = []
+    chunk = max(1, PIXELS_PER_RENDER // mask.numel())
     with torch.no_grad():
-        for i in range(0, len(T), CHUNK):
-            rendered = render(instrument, T[i : i + CHUNK], q[i : i + CHUNK], K, *mask.shape,
+        for i in range(0, len(T), chunk):
+            rendered = render(instrument, T[i : i + chunk], q[i : i + chunk], K, *mask.shape,
                               softness=config.softness, shade=False, depth=False)
             scores.append(dice_loss(rendered.mask * weight, mask.expand_as(rendered.mask)))
     return torch.cat(scores)

@@ -79,3 +79,25 @@ def test_a_tube_seen_again_past_an_instrument_across_it_is_placed_along_the_axis
         placed = initial._placed_along(instrument, axis, view, frame_K, config)
         assert abs((placed.origin - T[:3, 3]) @ T[:3, 2]) < 0.005
         np.testing.assert_allclose(placed.direction, axis.direction)
+
+
+def test_hypotheses_refined_in_batches_come_out_as_refined_in_one(episode, monkeypatch):
+    import torch
+
+    from surgvil_label.pose.optimize import refine
+    from surgvil_label.pose.search import repeat_targets
+    from surgvil_label.pose.targets import build_targets
+
+    instrument, camera, config = load_instrument("lnd"), load_camera(episode / "camera.json"), FitConfig(temporal_weight=0.0)
+    tool = cv2.imread(str(episode / "masks" / "000000.png"), cv2.IMREAD_GRAYSCALE) == 1
+    view = FrameViews(0, next(read_frames(episode / "video.mp4")), tool, config.frame_downscale)
+    axis = shaft_axis_from_mask(tool, camera.K)
+    T, joints = (torch.as_tensor(a[::400][:10], dtype=torch.float32) for a in initial.hypotheses(instrument, axis))
+    straight = np.eye(4)
+    straight[:3, 2], straight[:3, 3] = axis.direction, axis.origin
+    targets = build_targets([view], straight[None], camera, frame_intrinsics(camera, config.frame_downscale), 32, "cpu")
+    monkeypatch.setattr(initial, "PIXELS_PER_RENDER", 3 * (32 * 32 + targets.frame_mask[0].numel()))
+    apart = initial._refined_apart(instrument, T, joints, targets, config, 6)  # batches of 4, 4 and 2
+    whole = refine(instrument, T, joints, repeat_targets(targets, len(T)), config, 6)
+    torch.testing.assert_close(apart.T_camera_shaft, whole.T_camera_shaft, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(apart.loss, whole.loss, rtol=1e-5, atol=1e-6)
