@@ -126,6 +126,8 @@ def render_views(instrument: Instrument, T_camera_shaft: Tensor, joints: Tensor,
     rendered apart (the fit's whole-frame view beside its wrist crop) cost nearly as
     much as the first.
     """
+    if not views:
+        raise ValueError("render_views needs at least one View")
     B, dtype = T_camera_shaft.shape[0], T_camera_shaft.dtype
     Ks = [_check_inputs(T_camera_shaft, joints, v.K, v.height, v.width, softness).to(dtype).expand(B, 3, 3)
           for v in views]

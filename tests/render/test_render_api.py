@@ -271,3 +271,5 @@ def test_views_rendered_together_equal_views_rendered_apart_with_their_gradients
         (grad_together,) = torch.autograd.grad(loss(together), T)
         (grad_apart,) = torch.autograd.grad(loss(apart), T)
         torch.testing.assert_close(grad_together, grad_apart, rtol=1e-5, atol=1e-5 * grad_apart.abs().max().item())
+    with pytest.raises(ValueError, match="at least one View"):
+        render_views(instrument, T, joints, [])
