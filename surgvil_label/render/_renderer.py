@@ -11,6 +11,10 @@ An optimiser's small steps rarely change which geom is nearest a pixel: passing 
 winners of an earlier rendering back (`winners=`) skips the all-pairs pass and
 recomputes only theirs. Pixels whose winner has changed since then are slightly off
 (a distance to the second-nearest geom), so a loop should render afresh now and then.
+
+`render_views` renders several windows of the same configurations (a wrist crop and the
+whole frame, say): each view has its own all-pairs pass, and their pixels share one
+differentiable pass.
 """
 
 from __future__ import annotations
