@@ -76,8 +76,11 @@ def _refined_apart(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, tar
     """
     pixels = targets.crop_mask[0].numel() + targets.frame_mask[0].numel()
     size = -(-len(T) // max(1, round(len(T) * pixels / PIXELS_PER_RENDER)))
-    return _cat(*(refine(instrument, T[i : i + size], q[i : i + size], repeat_targets(targets, len(T[i : i + size])),
-                         config, iterations) for i in range(0, len(T), size)))
+    parts = []
+    for i in range(0, len(T), size):
+        T_part, q_part = T[i : i + size], q[i : i + size]
+        parts.append(refine(instrument, T_part, q_part, repeat_targets(targets, len(T_part)), config, iterations))
+    return _cat(*parts)
 
 
 def _searched(instrument: Instrument, axis: ShaftAxis, view: FrameViews, camera: Camera, frame_K: np.ndarray,
