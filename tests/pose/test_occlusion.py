@@ -46,7 +46,7 @@ def tracked(episode, tell_hidden: bool) -> tuple[list, np.ndarray, np.ndarray]:
     tracker = fit._Tracker(instrument, camera, config)
     T0 = torch.tensor(gt[0]["T_camera_shaft"], dtype=torch.float32)
     tracker.history = [(T0, torch.tensor([gt[0]["joints"][k] for k in ("pitch", "yaw", "jaw")]))]
-    frames = tracker.fit_window(views)
+    frames, _ = tracker.fit_window(views)
     T_fit = np.array([f.T_camera_shaft for f in frames])
     T_true = np.array([g["T_camera_shaft"] for g in gt[:FRAMES]])
     along = np.abs(np.einsum("ni,ni->n", T_fit[:, :3, 3] - T_true[:, :3, 3], T_true[:, :3, 2]))

@@ -42,7 +42,7 @@ def fitted_from_a_wrong_basin(episode, monkeypatch, drift_ratio: float) -> dict:
                             config.crop_size, "cpu")
     tracker.reference_loss = float(frame_loss(instrument, T_true, q_true, targets, config)[0])
     tracker.history = [(T_true[0] @ roll_about_shaft(torch.tensor([math.pi / 2]))[0], q_true[0])]
-    frames = tracker.fit_window(views)
+    frames, _ = tracker.fit_window(views)
     poses = {"instrument": "mcs", "frames": [f.to_json() for f in frames]}
     return pose_errors(poses, {**gt, "frames": gt["frames"][:FRAMES]})
 

@@ -1,0 +1,62 @@
+"""A shot's first windows, tracked into a wrong basin, are fitted again backwards from the frames after them."""
+
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from surgvil_label.instruments import load_instrument
+from surgvil_label.pose import fit
+from surgvil_label.pose.accuracy import pose_errors
+from surgvil_label.pose.config import FitConfig
+from surgvil_label.pose.episode import load_camera
+from surgvil_label.pose.frames import roll_about_shaft
+from surgvil_label.pose.targets import FrameViews
+from surgvil_label.video import read_frames
+
+WINDOW = FitConfig().window
+
+
+@pytest.fixture(scope="module")
+def episode(synth_episode):
+    return synth_episode(instrument="mcs", frames=2 * WINDOW, width=960, height=540, seed=21)
+
+
+def true_pose(gt: dict, i: int) -> tuple[torch.Tensor, torch.Tensor]:
+    frame = gt["frames"][i]
+    joints = [frame["joints"][k] for k in ("pitch", "yaw", "jaw")]
+    return torch.tensor(frame["T_camera_shaft"], dtype=torch.float32), torch.tensor(joints, dtype=torch.float32)
+
+
+def errors_of(fits: list, gt: dict) -> dict:
+    frames = [gt["frames"][f.index] for f in fits]
+    return pose_errors({"instrument": "mcs", "frames": [f.to_json() for f in fits]}, {**gt, "frames": frames})
+
+
+@pytest.mark.slow
+def test_a_wrong_opening_is_fitted_again_from_the_window_after_it(episode, monkeypatch):
+    monkeypatch.setattr(fit, "DRIFT_RATIO", math.inf)  # the forward pass keeps its wrong basin
+    monkeypatch.setattr(fit, "OPENING_WINDOWS", 1)
+    gt = json.loads((episode / "gt.json").read_text())
+    instrument, camera, config = load_instrument("mcs"), load_camera(episode / "camera.json"), FitConfig()
+    masks = [cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) == 1 for path in sorted((episode / "masks").glob("*.png"))]
+    views = [FrameViews(i, rgb, mask, config.frame_downscale)
+             for i, (rgb, mask) in enumerate(zip(read_frames(episode / "video.mp4"), masks))]
+    tracker = fit._Tracker(instrument, camera, config)
+    tracker.opening = []  # a shot's start, its first frame rolled a quarter turn off
+    T0, q0 = true_pose(gt, 0)
+    tracker.history = [(T0 @ roll_about_shaft(torch.tensor([math.pi / 2]))[0], q0)]
+    opening, revised = tracker.fit_window(views[:WINDOW])
+    assert revised == []
+    assert np.median(errors_of(opening, gt)["rotation_deg"]) > 30
+
+    tracker.history = [true_pose(gt, WINDOW - 1)]  # the next window tracked in the right basin
+    later, revised = tracker.fit_window(views[WINDOW:])
+    assert [f.index for f in later] == list(range(WINDOW, 2 * WINDOW))
+    assert [f.index for f in revised] == list(range(WINDOW))
+    # Fitted backwards: 11.7 deg (median); forwards, 66 deg.
+    assert np.median(errors_of(revised, gt)["rotation_deg"]) < 15
+    assert tracker.opening is None  # swept once per shot
