@@ -38,8 +38,8 @@ DRIFT_RATIO = 1.3
 # The first frame's search can pick a wrong basin that tracking leaves only frames later,
 # once the motion shows the wrist better (held-out 700001: the yaw 30 deg off for 12
 # frames; 700101: yaw and jaw off for 14). The shot's first windows are fitted again
-# backwards, from the frames after them: held-out rotation 2.35 -> 2.15 deg (p90 19.1 ->
-# 13.6), development 2.27 -> 2.07, for one or two windows more per shot.
+# backwards, from the frames after them: held-out rotation 2.35 -> 1.85 deg (p90 19.1 ->
+# 11.5), development 2.27 -> 2.07, for two windows more per shot.
 OPENING_WINDOWS = 2
 
 
@@ -144,18 +144,20 @@ class _Tracker:
     def _opening_backwards(self, after: Solution) -> list[FrameFit]:
         """The shot's first windows fitted again in reverse, from the window `after` them.
 
-        Each is kept where it explains its frames better; the first that does not stops the
-        sweep, as the windows before it were then tracked into this same basin.
+        Each is kept where it explains its frames better, and the sweep goes on from
+        whichever is kept: a window the backward track does not improve can still lead into
+        an earlier one the first frame's search got wrong (held-out 700100: frames 0-7).
         """
         tracked, revised = self.history, []
         self.history = _reversed_history(after)
         for views, present, forward in reversed(self.opening):
-            backward = _reversed(self._refined(present[::-1]))
-            if self._image_loss(backward) >= self._image_loss(forward):
-                break
-            self.reference_loss = min(self.reference_loss, self._image_loss(backward))
-            revised += frame_fits(self.instrument, self.camera, views, present, backward, self.config)
-            self.history = _reversed_history(backward)
+            kept = _reversed(self._refined(present[::-1]))
+            if self._image_loss(kept) < self._image_loss(forward):
+                self.reference_loss = min(self.reference_loss, self._image_loss(kept))
+                revised += frame_fits(self.instrument, self.camera, views, present, kept, self.config)
+            else:
+                kept = forward
+            self.history = _reversed_history(kept)
         self.history = tracked
         return revised
 
