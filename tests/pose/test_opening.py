@@ -14,6 +14,7 @@ from surgvil_label.pose.accuracy import pose_errors
 from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.episode import load_camera
 from surgvil_label.pose.frames import roll_about_shaft
+from surgvil_label.pose.quality import FrameFit, held_absent
 from surgvil_label.pose.targets import FrameViews
 from surgvil_label.video import read_frames
 
@@ -22,7 +23,7 @@ WINDOW = FitConfig().window
 
 @pytest.fixture(scope="module")
 def episode(synth_episode):
-    return synth_episode(instrument="mcs", frames=2 * WINDOW, width=960, height=540, seed=21)
+    return synth_episode(instrument="mcs", frames=3 * WINDOW, width=960, height=540, seed=23)
 
 
 def true_pose(gt: dict, i: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -37,9 +38,11 @@ def errors_of(fits: list, gt: dict) -> dict:
 
 
 @pytest.mark.slow
-def test_a_wrong_opening_is_fitted_again_from_the_window_after_it(episode, monkeypatch):
+def test_a_wrong_first_window_is_fitted_again_from_the_windows_after_it(episode, monkeypatch):
+    """The first window tracked a quarter turn off, the second right: the sweep goes on
+    past the second, which it cannot improve, and mends the first."""
     monkeypatch.setattr(fit, "DRIFT_RATIO", math.inf)  # the forward pass keeps its wrong basin
-    monkeypatch.setattr(fit, "OPENING_WINDOWS", 1)
+    assert fit.OPENING_WINDOWS == 2
     gt = json.loads((episode / "gt.json").read_text())
     instrument, camera, config = load_instrument("mcs"), load_camera(episode / "camera.json"), FitConfig()
     masks = [cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) == 1 for path in sorted((episode / "masks").glob("*.png"))]
@@ -49,14 +52,33 @@ def test_a_wrong_opening_is_fitted_again_from_the_window_after_it(episode, monke
     tracker.opening = []  # a shot's start, its first frame rolled a quarter turn off
     T0, q0 = true_pose(gt, 0)
     tracker.history = [(T0 @ roll_about_shaft(torch.tensor([math.pi / 2]))[0], q0)]
-    opening, revised = tracker.fit_window(views[:WINDOW])
+    first, revised = tracker.fit_window(views[:WINDOW])
     assert revised == []
-    assert np.median(errors_of(opening, gt)["rotation_deg"]) > 30
+    assert np.median(errors_of(first, gt)["rotation_deg"]) > 30
 
-    tracker.history = [true_pose(gt, WINDOW - 1)]  # the next window tracked in the right basin
-    later, revised = tracker.fit_window(views[WINDOW:])
-    assert [f.index for f in later] == list(range(WINDOW, 2 * WINDOW))
-    assert [f.index for f in revised] == list(range(WINDOW))
-    # Fitted backwards: 11.7 deg (median); forwards, 66 deg.
-    assert np.median(errors_of(revised, gt)["rotation_deg"]) < 15
+    tracker.history = [true_pose(gt, WINDOW - 1)]  # the second window tracked in the right basin
+    second, revised = tracker.fit_window(views[WINDOW : 2 * WINDOW])
+    assert revised == []
+    assert np.median(errors_of(second, gt)["rotation_deg"]) < 15
+
+    third, revised = tracker.fit_window(views[2 * WINDOW :])
+    assert [f.index for f in third] == list(range(2 * WINDOW, 3 * WINDOW))
+    # The second window is not improved (here none of its frames is revised), the first is:
+    # 76 deg off forwards, 0.2 deg backwards.
+    mended = [f for f in revised if f.index < WINDOW]
+    assert [f.index for f in mended] == list(range(WINDOW))
+    assert all(f.index < 2 * WINDOW for f in revised)
+    assert np.median(errors_of(mended, gt)["rotation_deg"]) < 15
     assert tracker.opening is None  # swept once per shot
+
+
+def test_refitted_frames_replace_their_earlier_fits_in_place():
+    first = [held_absent(_fit(i), i) for i in range(3)]
+    frames = []
+    fit._record(frames, [None, *first[1:]], [])
+    fit._record(frames, [_fit(3)], [_fit(1)])
+    assert [f and (f.index, f.flags) for f in frames] == [None, (1, []), (2, ["absent"]), (3, [])]
+
+
+def _fit(index: int) -> FrameFit:
+    return FrameFit(index, np.eye(4), np.eye(4), np.zeros(3), np.zeros(3), {}, 1.0)
