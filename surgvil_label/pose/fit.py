@@ -6,8 +6,9 @@ velocity, and the window's frames are optimised together. Frames whose tool is a
 skipped (their pose is held and flagged), so they never pull on their neighbours. A scene
 cut starts afresh: no window spans it and nothing is carried across it. A window that
 explains its frames much worse than the shot's best did is searched afresh too, and the
-fresh fit kept where it does better. A shot's first windows are also fitted backwards from
-the frames after them, and each kept where that explains it better.
+fresh fit kept where it does better. A shot's first windows, and those before a kept fresh
+search, are also fitted backwards from the frames after them, each kept where that
+explains it better.
 """
 
 from __future__ import annotations
@@ -37,10 +38,10 @@ Progress = Callable[[int, int], None]
 DRIFT_RATIO = 1.3
 # The first frame's search can pick a wrong basin that tracking leaves only frames later,
 # once the motion shows the wrist better (held-out 700001: the yaw 30 deg off for 12
-# frames; 700101: yaw and jaw off for 14). The shot's first windows are fitted again
-# backwards, from the frames after them: held-out rotation 2.35 -> 1.85 deg (p90 19.1 ->
-# 11.5), development 2.27 -> 2.07, for two windows more per shot.
-OPENING_WINDOWS = 2
+# frames; 700101: yaw and jaw off for 14), and a window searched afresh after drifting
+# leaves behind the windows that drifted into it. The two windows before either are fitted
+# again backwards, from the frames after them: development rotation 2.27 -> 1.95 deg.
+BACKWARD_WINDOWS = 2
 
 
 @dataclass
@@ -119,30 +120,33 @@ class _Tracker:
         self.frame_K = frame_intrinsics(camera, config.frame_downscale)
         self.history: list[tuple[torch.Tensor, torch.Tensor]] = []  # fitted (T_camera_shaft, joints)
         self.reference_loss: float | None = None  # the shot's best window image loss
-        # The shot's first fitted windows (views, present, solution), until they are fitted backwards.
-        self.opening: list[tuple[list[FrameViews], list[FrameViews], Solution]] | None = None
+        # The last fitted windows (views, present, solution) not yet fitted backwards, at most BACKWARD_WINDOWS.
+        self.recent: list[tuple[list[FrameViews], list[FrameViews], Solution]] = []
+        self.opening = False  # whether the shot's first windows are still to be fitted backwards
 
     def fit_window(self, views: list[FrameViews]) -> tuple[list[FrameFit | None], list[FrameFit]]:
         """The window's fits (None before the episode's first tool), and earlier frames fitted again."""
         present = [v for v in views if v.tool_pixels >= self.config.min_tool_pixels]
         if present and not self.history:
             present = self._start(present)
-            self.reference_loss, self.opening = None, []
+            self.reference_loss, self.recent, self.opening = None, [], True
         solution, revised = None, []
         if present:
             solution = self._refined(present)
+            searched_afresh = False
             if self._drifted(solution):
-                solution = self._recovered(present, solution)
-            if self.opening is not None and len(self.opening) == OPENING_WINDOWS:
-                revised, self.opening = self._opening_backwards(solution), None
-            elif self.opening is not None:
-                self.opening.append((views, present, solution))
+                tracked, solution = solution, self._recovered(present, solution)
+                searched_afresh = solution is not tracked
+            # Where a fresh search was kept, the windows before it had drifted too.
+            if searched_afresh or (self.opening and len(self.recent) == BACKWARD_WINDOWS):
+                revised, self.recent, self.opening = self._backwards(solution), [], False
+            self.recent = (self.recent + [(views, present, solution)])[-BACKWARD_WINDOWS:]
             self.history += list(zip(solution.T_camera_shaft, solution.joints))
             self.history = self.history[-3:]
         return frame_fits(self.instrument, self.camera, views, present, solution, self.config), revised
 
-    def _opening_backwards(self, after: Solution) -> list[FrameFit]:
-        """The shot's first windows fitted again in reverse, from the window `after` them.
+    def _backwards(self, after: Solution) -> list[FrameFit]:
+        """The recent windows fitted again in reverse, from the window `after` them.
 
         Each is kept where it explains its frames better, and the sweep goes on from
         whichever is kept: a window the backward track does not improve can still lead into
@@ -150,7 +154,7 @@ class _Tracker:
         """
         tracked, revised = self.history, []
         self.history = _reversed_history(after)
-        for views, present, forward in reversed(self.opening):
+        for views, present, forward in reversed(self.recent):
             kept = _reversed(self._refined(present[::-1]))
             if self._image_loss(kept) < self._image_loss(forward):
                 self.reference_loss = min(self.reference_loss, self._image_loss(kept))

@@ -1,4 +1,4 @@
-"""A shot's first windows, tracked into a wrong basin, are fitted again backwards from the frames after them."""
+"""Windows tracked into a wrong basin (a shot's first ones, or those before a kept fresh search) are fitted again backwards."""
 
 import json
 import math
@@ -15,7 +15,8 @@ from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.episode import load_camera
 from surgvil_label.pose.frames import roll_about_shaft
 from surgvil_label.pose.quality import FrameFit, held_absent
-from surgvil_label.pose.targets import FrameViews
+from surgvil_label.pose.search import frame_loss
+from surgvil_label.pose.targets import FrameViews, build_targets
 from surgvil_label.video import read_frames
 
 WINDOW = FitConfig().window
@@ -42,14 +43,14 @@ def test_a_wrong_first_window_is_fitted_again_from_the_windows_after_it(episode,
     """The first window tracked a quarter turn off, the second right: the sweep goes on
     past the second, which it cannot improve, and mends the first."""
     monkeypatch.setattr(fit, "DRIFT_RATIO", math.inf)  # the forward pass keeps its wrong basin
-    assert fit.OPENING_WINDOWS == 2
+    assert fit.BACKWARD_WINDOWS == 2
     gt = json.loads((episode / "gt.json").read_text())
     instrument, camera, config = load_instrument("mcs"), load_camera(episode / "camera.json"), FitConfig()
     masks = [cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) == 1 for path in sorted((episode / "masks").glob("*.png"))]
     views = [FrameViews(i, rgb, mask, config.frame_downscale)
              for i, (rgb, mask) in enumerate(zip(read_frames(episode / "video.mp4"), masks))]
     tracker = fit._Tracker(instrument, camera, config)
-    tracker.opening = []  # a shot's start, its first frame rolled a quarter turn off
+    tracker.opening = True  # a shot's start, its first frame rolled a quarter turn off
     T0, q0 = true_pose(gt, 0)
     tracker.history = [(T0 @ roll_about_shaft(torch.tensor([math.pi / 2]))[0], q0)]
     first, revised = tracker.fit_window(views[:WINDOW])
@@ -69,7 +70,34 @@ def test_a_wrong_first_window_is_fitted_again_from_the_windows_after_it(episode,
     assert [f.index for f in mended] == list(range(WINDOW))
     assert all(f.index < 2 * WINDOW for f in revised)
     assert np.median(errors_of(mended, gt)["rotation_deg"]) < 15
-    assert tracker.opening is None  # swept once per shot
+    assert tracker.opening is False  # swept once per shot
+
+
+
+@pytest.mark.slow
+def test_the_windows_before_a_kept_fresh_search_are_fitted_again_from_it(episode, monkeypatch):
+    """A drift the tracker notices only a window late: the window searched afresh mends the one before it."""
+    gt = json.loads((episode / "gt.json").read_text())
+    instrument, camera, config = load_instrument("mcs"), load_camera(episode / "camera.json"), FitConfig()
+    masks = [cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) == 1 for path in sorted((episode / "masks").glob("*.png"))]
+    views = [FrameViews(i, rgb, mask, config.frame_downscale)
+             for i, (rgb, mask) in enumerate(zip(read_frames(episode / "video.mp4"), masks))]
+    tracker = fit._Tracker(instrument, camera, config)
+    T0, q0 = true_pose(gt, 0)
+    tracker.history = [(T0 @ roll_about_shaft(torch.tensor([math.pi / 2]))[0], q0)]
+    targets = build_targets(views[:1], instrument.tool_pose(T0[None], q0[None]).numpy(), camera, tracker.frame_K,
+                            config.crop_size, "cpu")
+    tracker.reference_loss = float(frame_loss(instrument, T0[None], q0[None], targets, config)[0])
+    with monkeypatch.context() as patch:
+        patch.setattr(fit, "DRIFT_RATIO", math.inf)  # the drift goes unnoticed in the first window
+        drifted, revised = tracker.fit_window(views[:WINDOW])
+    assert revised == []
+    assert np.median(errors_of(drifted, gt)["rotation_deg"]) > 30
+
+    searched, revised = tracker.fit_window(views[WINDOW : 2 * WINDOW])
+    assert np.median(errors_of(searched, gt)["rotation_deg"]) < 15  # the fresh search was kept
+    assert [f.index for f in revised] == list(range(WINDOW))
+    assert np.median(errors_of(revised, gt)["rotation_deg"]) < 15
 
 
 def test_refitted_frames_replace_their_earlier_fits_in_place():
