@@ -33,6 +33,19 @@ def true_pose(gt: dict, i: int) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.tensor(frame["T_camera_shaft"], dtype=torch.float32), torch.tensor(joints, dtype=torch.float32)
 
 
+def tracked_a_quarter_turn_off(episode) -> tuple[dict, list[FrameViews], fit._Tracker]:
+    """The episode's ground truth, its views, and a tracker whose last pose is frame 0's truth rolled by 90 deg."""
+    gt = json.loads((episode / "gt.json").read_text())
+    instrument, camera, config = load_instrument("mcs"), load_camera(episode / "camera.json"), FitConfig()
+    masks = [cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) == 1 for path in sorted((episode / "masks").glob("*.png"))]
+    views = [FrameViews(i, rgb, mask, config.frame_downscale)
+             for i, (rgb, mask) in enumerate(zip(read_frames(episode / "video.mp4"), masks))]
+    tracker = fit._Tracker(instrument, camera, config)
+    T0, q0 = true_pose(gt, 0)
+    tracker.history = [(T0 @ roll_about_shaft(torch.tensor([math.pi / 2]))[0], q0)]
+    return gt, views, tracker
+
+
 def errors_of(fits: list, gt: dict) -> dict:
     frames = [gt["frames"][f.index] for f in fits]
     return pose_errors({"instrument": "mcs", "frames": [f.to_json() for f in fits]}, {**gt, "frames": frames})
@@ -44,15 +57,8 @@ def test_a_wrong_first_window_is_fitted_again_from_the_windows_after_it(episode,
     past the second, which it cannot improve, and mends the first."""
     monkeypatch.setattr(fit, "DRIFT_RATIO", math.inf)  # the forward pass keeps its wrong basin
     assert fit.BACKWARD_WINDOWS == 2
-    gt = json.loads((episode / "gt.json").read_text())
-    instrument, camera, config = load_instrument("mcs"), load_camera(episode / "camera.json"), FitConfig()
-    masks = [cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) == 1 for path in sorted((episode / "masks").glob("*.png"))]
-    views = [FrameViews(i, rgb, mask, config.frame_downscale)
-             for i, (rgb, mask) in enumerate(zip(read_frames(episode / "video.mp4"), masks))]
-    tracker = fit._Tracker(instrument, camera, config)
-    tracker.opening = True  # a shot's start, its first frame rolled a quarter turn off
-    T0, q0 = true_pose(gt, 0)
-    tracker.history = [(T0 @ roll_about_shaft(torch.tensor([math.pi / 2]))[0], q0)]
+    gt, views, tracker = tracked_a_quarter_turn_off(episode)
+    tracker.opening = True  # a shot's start
     first, revised = tracker.fit_window(views[:WINDOW])
     assert revised == []
     assert np.median(errors_of(first, gt)["rotation_deg"]) > 30
@@ -73,21 +79,15 @@ def test_a_wrong_first_window_is_fitted_again_from_the_windows_after_it(episode,
     assert tracker.opening is False  # swept once per shot
 
 
-
 @pytest.mark.slow
 def test_the_windows_before_a_kept_fresh_search_are_fitted_again_from_it(episode, monkeypatch):
     """A drift the tracker notices only a window late: the window searched afresh mends the one before it."""
-    gt = json.loads((episode / "gt.json").read_text())
-    instrument, camera, config = load_instrument("mcs"), load_camera(episode / "camera.json"), FitConfig()
-    masks = [cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) == 1 for path in sorted((episode / "masks").glob("*.png"))]
-    views = [FrameViews(i, rgb, mask, config.frame_downscale)
-             for i, (rgb, mask) in enumerate(zip(read_frames(episode / "video.mp4"), masks))]
-    tracker = fit._Tracker(instrument, camera, config)
+    gt, views, tracker = tracked_a_quarter_turn_off(episode)
     T0, q0 = true_pose(gt, 0)
-    tracker.history = [(T0 @ roll_about_shaft(torch.tensor([math.pi / 2]))[0], q0)]
-    targets = build_targets(views[:1], instrument.tool_pose(T0[None], q0[None]).numpy(), camera, tracker.frame_K,
-                            config.crop_size, "cpu")
-    tracker.reference_loss = float(frame_loss(instrument, T0[None], q0[None], targets, config)[0])
+    targets = build_targets(views[:1], tracker.instrument.tool_pose(T0[None], q0[None]).numpy(), tracker.camera,
+                            tracker.frame_K, tracker.config.crop_size, "cpu")
+    # What the tracker measured while it was right: the true pose's loss on the first frame.
+    tracker.reference_loss = float(frame_loss(tracker.instrument, T0[None], q0[None], targets, tracker.config)[0])
     with monkeypatch.context() as patch:
         patch.setattr(fit, "DRIFT_RATIO", math.inf)  # the drift goes unnoticed in the first window
         drifted, revised = tracker.fit_window(views[:WINDOW])
