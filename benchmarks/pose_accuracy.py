@@ -2,7 +2,7 @@
 
     python benchmarks/pose_accuracy.py [--episodes 2] [--frames 60] [--device cpu]
                                        [--tools 1,2] [--masks true|predicted] [--checkpoint CKPT]
-                                       [--first-seed 700000]
+                                       [--first-seed 700000] [--set FIELD=VALUE ...]
 
 Seeds 700000-700999 are held out: settings are chosen on development seeds 600000-600999
 (`--first-seed 600000`) and calibrated on 900000-900999. With `--tools 2` (or 3) the other instruments cross
@@ -12,10 +12,15 @@ as a user would, and the fit sees the target alone. The primary tool's motion do
 depend on the number of tools (its own random stream), so `--tools 1,2` compares the
 same motions with and without company; `--instances true` takes the generator's own
 instance masks instead (the fit's figure with a perfect tracker). `--masks predicted`
-segments the video with the shipped segmenter first instead of taking the ground-truth masks.
+segments the video with the shipped segmenter first instead of taking the ground-truth masks
+(the fit takes their edges back by the segmenter's `tool_edge_px`, from the masks' note, as
+`fit` does). `--set FIELD=VALUE` changes a FitConfig field for the run (`--set
+mask_edge_px=0` fits the segmenter's masks as they are). Each episode's line gives the
+median signed depth error (negative: nearer than the truth).
 """
 
 import argparse
+import dataclasses
 import json
 import tempfile
 import time
@@ -44,6 +49,8 @@ def main() -> None:
     parser.add_argument("--checkpoint", type=Path, default=None, help="segmenter for --masks predicted (default: the shipped one)")
     parser.add_argument("--first-seed", type=int, default=HELD_OUT_SEED,
                         help="the needle driver's first seed; the scissors' is 100 on (600000: development)")
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                        help="a FitConfig field for this run, e.g. --set mask_edge_px=0.2 (repeatable)")
     parser.add_argument("--instances", choices=("tracked", "true"), default="tracked",
                         help="with several tools: the instances stage's split, or the generator's")
     args = parser.parse_args()
@@ -79,7 +86,7 @@ def run(tools: int, args) -> tuple[dict, float, int]:
                              else target_masks(episode, masks, instrument))
                 started = time.perf_counter()
                 poses = fit_video(episode / "video.mp4", instrument, load_camera(episode / "camera.json"), masks,
-                                  config=FitConfig(device=args.device))
+                                  config=fit_config(args))
                 seconds += time.perf_counter() - started
                 frames += len(poses["frames"])
                 episode_errors = pose_errors(poses, json.loads((episode / "gt.json").read_text()))
@@ -87,8 +94,28 @@ def run(tools: int, args) -> tuple[dict, float, int]:
                 for key, values in episode_errors.items():
                     errors.setdefault(key, []).append(values)
                 print(f"  {instrument} seed {seed}, {tools} tools: {len(poses['frames'])} frames fitted, median rotation "
-                      f"{np.median(episode_errors['rotation_deg']):.2f} deg", flush=True)
+                      f"{np.median(episode_errors['rotation_deg']):.2f} deg, depth bias {depth_bias_mm(poses, episode):+.2f} mm",
+                      flush=True)
     return errors, seconds, frames
+
+
+def fit_config(args) -> FitConfig:
+    """FitConfig with the --set fields; mask_edge_px is left to the masks' note otherwise, as `fit` leaves it."""
+    fields = {f.name: f.type for f in dataclasses.fields(FitConfig)}
+    overrides = {}
+    for item in args.set:
+        name, _, value = item.partition("=")
+        if name not in fields:
+            raise SystemExit(f"--set {item}: FitConfig has no field {name!r}")
+        overrides[name] = {"int": int, "str": str}.get(fields[name], float)(value)
+    return FitConfig(device=args.device, **overrides)
+
+
+def depth_bias_mm(poses: dict, episode: Path) -> float:
+    """Median signed depth error of the tool origin (negative: fitted nearer than it is)."""
+    truth = json.loads((episode / "gt.json").read_text())["frames"]
+    return 1000 * float(np.median([f["T_camera_tool"][2][3] - t["T_camera_tool"][2][3]
+                                   for f, t in zip(poses["frames"], truth)]))
 
 
 def target_masks(episode: Path, masks: Path, instrument: str) -> Path:

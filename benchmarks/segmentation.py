@@ -92,7 +92,8 @@ def main() -> None:
         results = predicted_masks(model, folders, args.batch_size)
         total_fps = sum(len(f) for f, _ in results) / (time.perf_counter() - started)
         needles = [_needle_line(folder, predicted[0]) for folder, (_, predicted) in zip(folders, results)]
-        poses = [_pose_errors(folder, predicted) for folder, (_, predicted) in zip(folders, results)] if args.poses else []
+        poses = ([_pose_errors(folder, predicted, model.config.tool_edge_px) for folder, (_, predicted) in zip(folders, results)]
+                 if args.poses else [])
     work_w, work_h = model.config.work_size(width, height)
     print(f"segmentation, {args.episodes} held-out episodes x {args.frames} frames at {width}x{height}, "
           f"working size {work_w}x{work_h}, {torch.get_num_threads()} torch threads")
@@ -124,9 +125,11 @@ def _needle_line(folder: Path, first_labels: np.ndarray) -> str | None:
     return f"centre {centre:.2f} px, tangent {tangent:.2f} deg"
 
 
-def _pose_errors(folder: Path, predicted: np.ndarray) -> tuple[dict, dict]:
-    """Pose errors of the fit from the predicted masks and of the fit from the true ones."""
+def _pose_errors(folder: Path, predicted: np.ndarray, tool_edge_px: float) -> tuple[dict, dict]:
+    """Pose errors of the fit from the predicted masks (their edges taken back by the segmenter's
+    `tool_edge_px`, as `segment`'s note tells the fit) and of the fit from the true ones."""
     from surgvil_label.pose.accuracy import pose_errors
+    from surgvil_label.pose.config import FitConfig
     from surgvil_label.pose.episode import fit_video, load_camera
 
     masks = folder / "predicted-masks"
@@ -135,8 +138,8 @@ def _pose_errors(folder: Path, predicted: np.ndarray) -> tuple[dict, dict]:
         cv2.imwrite(str(masks / f"{k:06d}.png"), labels.astype(np.uint8))
     gt = json.loads((folder / "gt.json").read_text())
     camera = load_camera(folder / "camera.json")
-    return tuple(pose_errors(fit_video(folder / "video.mp4", gt["instrument"], camera, m), gt)
-                 for m in (masks, folder / "masks"))
+    return tuple(pose_errors(fit_video(folder / "video.mp4", gt["instrument"], camera, m, config=FitConfig(mask_edge_px=e)), gt)
+                 for m, e in ((masks, tool_edge_px), (folder / "masks", 0.0)))
 
 
 def _iou_line(iou: dict) -> str:

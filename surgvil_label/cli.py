@@ -59,6 +59,9 @@ def _parser() -> argparse.ArgumentParser:
     fit.add_argument("--end", type=int, default=None, help="one past the last frame (default: the video's end)")
     fit.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
     fit.add_argument("--no-depth-calibration", action="store_true", help="report depths as fitted")
+    fit.add_argument("--mask-edge", type=float, default=None, metavar="PX",
+                     help="how far the masks' edges sit outside the tool's, pixels (default: what the note of "
+                          "`segment` in the mask folder says, else 0)")
     fit.set_defaults(run=_fit)
 
     calibrate = commands.add_parser("calibrate-depth", help="fit and store z_gt = a z_est + b from synthetic episodes")
@@ -127,7 +130,7 @@ def _fit(args) -> int:
     check_device(args.device)
     document = fit_video(
         args.video, args.instrument, load_camera(args.camera), args.masks, start=args.start, end=args.end,
-        config=FitConfig(device=args.device), calibrate_depth=not args.no_depth_calibration,
+        config=FitConfig(device=args.device, mask_edge_px=args.mask_edge), calibrate_depth=not args.no_depth_calibration,
         progress=progress_bar("fit"),
     )
     write_poses(args.out, document)

@@ -1,4 +1,9 @@
-"""The values of an episode's label masks (`masks/NNNNNN.png`, 8-bit; DESIGN.md "Files")."""
+"""The values of an episode's label masks (`masks/NNNNNN.png`, 8-bit; DESIGN.md "Files"), and the note
+a segmented mask folder carries."""
+
+import json
+import shutil
+from pathlib import Path
 
 BACKGROUND = 0
 TOOL = 1  # 255 is read as tool too
@@ -7,3 +12,25 @@ NEEDLE = 2
 # the fitted one, so the fit counts them neither for nor against a pose.
 OTHER_INSTRUMENT = 3
 TOOL_VALUES = (TOOL, 255)
+
+# Written beside the PNGs by `segment`: the segmenter that made them and how far its tool
+# masks' edges sit outside the tool's (`SegmenterConfig.tool_edge_px`), which the fit takes back.
+SEGMENTER_NOTE = "segmenter.json"
+
+
+def mask_edge_px(masks: str | Path) -> float:
+    """How far the tool edges of a mask folder's masks sit outside the tool's, pixels: the figure
+    of the segmenter that made them, 0 for masks without its note (drawn on the tool's edge)."""
+    note = Path(masks) / SEGMENTER_NOTE
+    if not note.exists():
+        return 0.0
+    try:
+        return float(json.loads(note.read_text())["tool_edge_px"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{note}: unreadable ({e}); delete it if these masks were not made by `segment`") from None
+
+
+def copy_segmenter_note(source: str | Path, destination: str | Path) -> None:
+    """Copies a mask folder's note to a folder of the same masks, where it has one."""
+    if (Path(source) / SEGMENTER_NOTE).exists():
+        shutil.copyfile(Path(source) / SEGMENTER_NOTE, Path(destination) / SEGMENTER_NOTE)

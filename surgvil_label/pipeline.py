@@ -100,7 +100,9 @@ def load_episode(folder: str | Path) -> Episode:
 
 
 def import_masks(folder: str | Path, masks: str | Path) -> None:
-    """Copies a mask folder made for this episode's frames (000000.png = its first frame)."""
+    """Copies a mask folder made for this episode's frames (000000.png = its first frame), and its
+    note where `segment` made them."""
+    from surgvil_label.labels import copy_segmenter_note
     from surgvil_label.pose.episode import mask_files
 
     folder, episode = Path(folder), load_episode(folder)
@@ -109,6 +111,7 @@ def import_masks(folder: str | Path, masks: str | Path) -> None:
     with staged_dir(folder / "masks", overwrite=True) as stage:
         for f in files:
             shutil.copyfile(f, stage / f.name)
+        copy_segmenter_note(masks, stage)
 
 
 def run_segment(folder: str | Path, progress: StageProgress | None = None, device: str = "cpu",

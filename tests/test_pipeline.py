@@ -9,6 +9,7 @@ import pytest
 
 from surgvil_label import pipeline
 from surgvil_label.cli import main
+from surgvil_label.labels import mask_edge_px
 from surgvil_label.pose.accuracy import pose_errors
 from surgvil_label.video import Camera, probe_video
 
@@ -118,7 +119,10 @@ def test_label_segments_the_video_itself_when_no_masks_are_given(synth_episode, 
     predicted = cv2.imread(str(out / "masks" / "000003.png"), cv2.IMREAD_GRAYSCALE) == 1
     truth = cv2.imread(str(clip / "masks" / "000003.png"), cv2.IMREAD_GRAYSCALE) == 1
     assert (predicted & truth).sum() / (predicted | truth).sum() > 0.8
-    assert len(json.loads((out / "poses.json").read_text())["frames"]) == 6
+    poses = json.loads((out / "poses.json").read_text())
+    assert len(poses["frames"]) == 6
+    # The segmenter's masks come out wider: the fit took its edge figure from their note.
+    assert poses["fit"]["config"]["mask_edge_px"] == mask_edge_px(out / "masks") > 0
 
 
 def test_with_a_target_only_that_instrument_is_left_for_the_fit(synth_episode, tmp_path):

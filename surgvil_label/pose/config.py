@@ -38,6 +38,11 @@ class FitConfig:
     lr_rotation: float = 0.01
     lr_joints: float = 0.03
     winners_refresh: int = 4  # Adam steps between full renders; the others reuse each pixel's nearest geom
+    # How far the observed masks' edges sit outside the tool's, video pixels: the fit compares
+    # its renders with the masks shifted inward by this much (negative: outward). Masks drawn
+    # on the tool's own edge need 0; a segmenter's come out wider, by the figure its mask
+    # folder's note gives (`labels.mask_edge_px`), which None takes (0 without a note).
+    mask_edge_px: float | None = None
     min_tool_pixels: int = 150  # fewer observed tool pixels: the tool is absent
     low_confidence: float = 0.5
     device: str = "cpu"
@@ -50,6 +55,8 @@ class FitConfig:
         for name in ("ssim_weight", "dice_weight", "temporal_weight"):
             if not getattr(self, name) >= 0 or math.isinf(getattr(self, name)):
                 raise ValueError(f"FitConfig.{name} must be a finite weight >= 0, got {getattr(self, name)}")
+        if self.mask_edge_px is not None and not -1.0 <= self.mask_edge_px <= 1.0:
+            raise ValueError(f"FitConfig.mask_edge_px must be within [-1, 1] pixels, got {self.mask_edge_px}")
         if not self.band_px > 0:
             raise ValueError(f"FitConfig.band_px must be > 0 pixels, got {self.band_px}")
         if self.softness <= 0:

@@ -69,7 +69,7 @@ def fit_episode(instrument: Instrument, camera: Camera, frames: Iterable[tuple[n
                 _record(result.frames, *tracker.fit_window(window))
                 window = []
             tracker.history = []  # the next frame with a tool is found from hypotheses again
-        window.append(FrameViews(index, rgb, tool, config.frame_downscale, *hidden))
+        window.append(FrameViews(index, rgb, tool, config.frame_downscale, *hidden, edge_px=tracker.mask_edge_px))
         if len(window) == config.window:
             _record(result.frames, *tracker.fit_window(window))
             window = []
@@ -118,6 +118,7 @@ class _Tracker:
     def __init__(self, instrument: Instrument, camera: Camera, config: FitConfig):
         self.instrument, self.camera, self.config = instrument, camera, config
         self.frame_K = frame_intrinsics(camera, config.frame_downscale)
+        self.mask_edge_px = config.mask_edge_px or 0.0  # None: no note to say otherwise
         self.history: list[tuple[torch.Tensor, torch.Tensor]] = []  # fitted (T_camera_shaft, joints)
         self.reference_loss: float | None = None  # the shot's best window image loss
         # The last fitted windows (views, present, solution) not yet fitted backwards, at most BACKWARD_WINDOWS.
@@ -230,7 +231,7 @@ class _Tracker:
         return torch.stack([t for t, _ in starts]), torch.stack([j for _, j in starts])
 
     def _axis(self, view: FrameViews) -> ShaftAxis | None:
-        return shaft_axis_from_mask(view.tool, self.camera.K, hidden=view.hidden)
+        return shaft_axis_from_mask(view.tool, self.camera.K, hidden=view.hidden, edge_px=self.mask_edge_px)
 
     def _onto_shaft_axis(self, view: FrameViews, T: torch.Tensor) -> torch.Tensor:
         """A shaft pose (4, 4) moved onto the shaft axis this frame's mask shows, roll kept.

@@ -53,11 +53,12 @@ class ShaftAxis:
 
 
 def shaft_axis_from_mask(tool: np.ndarray, K: np.ndarray, radius: float = SHAFT_RADIUS,
-                         hidden: np.ndarray | None = None) -> ShaftAxis | None:
+                         hidden: np.ndarray | None = None, edge_px: float = 0.0) -> ShaftAxis | None:
     """Fits the shaft axis to a boolean tool mask (H, W) seen through intrinsics K (3, 3).
 
     `hidden` (H, W) bool: pixels of other instruments, which may cover the tool. The tool's
     outline next to them is not its silhouette.
+    `edge_px`: how far the mask's edges sit outside the tool's (`FitConfig.mask_edge_px`).
 
     Returns None when no elongated shaft can be found (tool absent or mostly hidden).
     """
@@ -73,7 +74,8 @@ def shaft_axis_from_mask(tool: np.ndarray, K: np.ndarray, radius: float = SHAFT_
     # A shaft width short of the tube's end keeps the clevis out of the edge lines; a shaft
     # seen steeply, cut short by the border, may show too little tube for that margin.
     edges = next((e for margin in (2.0, 1.0)
-                  if (e := _edge_lines(tool, centre, along, half_width, distal, tube_end_px, margin, near_hidden))),
+                  if (e := _edge_lines(tool, centre, along, half_width, distal, tube_end_px, margin, near_hidden,
+                                       edge_px))),
                  None)
     if edges is None:
         return None
@@ -115,7 +117,7 @@ def _ridge(tool: np.ndarray):
     return centre, axes[0], peak
 
 
-def _edge_lines(tool, centre, along, half_width, distal, end, margin: float = 2.0, near_hidden=None):
+def _edge_lines(tool, centre, along, half_width, distal, end, margin: float = 2.0, near_hidden=None, edge_px=0.0):
     """Two image lines (a, b, c) with a x + b y + c = 0 along the shaft's silhouette.
 
     Only contour points of the shaft tube count: between where it enters and `margin` half
@@ -142,8 +144,8 @@ def _edge_lines(tool, centre, along, half_width, distal, end, margin: float = 2.
         side_points = points[near_edge & (np.sign(offset) == side)]
         if len(side_points) < 20:
             return None
-        # Contour pixels are the outermost inside pixels: the true edge is half a pixel out.
-        line, residual = _fit_line(side_points + 0.5 * side * normal)
+        # Contour pixels are the outermost inside pixels: the mask's edge is half a pixel out.
+        line, residual = _fit_line(side_points + (0.5 - edge_px) * side * normal)
         lines.append(line)
         residuals.append(residual)
     return tuple(lines), float(np.sqrt(np.mean(np.square(residuals))))

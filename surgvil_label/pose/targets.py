@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import torch
 
@@ -19,14 +20,30 @@ class FrameViews:
     """
 
     def __init__(self, index: int, rgb: np.ndarray, tool: np.ndarray, downscale_factor: int,
-                 hidden: np.ndarray | None = None):
+                 hidden: np.ndarray | None = None, edge_px: float = 0.0):
         self.index, self.rgb, self.tool, self.hidden = index, rgb, tool, hidden
         self.tool_pixels = int(tool.sum())
+        self.coverage = shifted_coverage(tool, edge_px)
         self.visible = np.ones(tool.shape, np.float32) if hidden is None else (~hidden).astype(np.float32)
         h, w = tool.shape
         f = downscale_factor
-        self.frame_mask = downscale(tool[: h // f * f, : w // f * f].astype(np.float32), f)
+        self.frame_mask = downscale(self.coverage[: h // f * f, : w // f * f], f)
         self.frame_weight = downscale(self.visible[: h // f * f, : w // f * f], f)
+
+
+def shifted_coverage(mask: np.ndarray, edge_px: float) -> np.ndarray:
+    """(H, W) float32 share of each pixel a binary mask covers once its edge moves `edge_px` inward.
+
+    The edge of a binary mask is taken at its pixels' boundary, half a pixel from the
+    centres on either side; each pixel's signed distance to it comes from the distance
+    transforms of the mask and of its complement (OpenCV's, exact Euclidean).
+    """
+    if edge_px == 0:
+        return mask.astype(np.float32)
+    inside = mask.astype(np.uint8)
+    signed = np.where(mask, cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE),
+                      -cv2.distanceTransform(1 - inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)) - np.where(mask, 0.5, -0.5)
+    return np.clip(signed + 0.5 - edge_px, 0.0, 1.0).astype(np.float32)
 
 
 def frame_intrinsics(camera: Camera, factor: int) -> np.ndarray:
@@ -46,7 +63,7 @@ def build_targets(views: list[FrameViews], T_camera_tool: np.ndarray, camera: Ca
     windows = [wrist_window(T[:3, 3], T[:3, 2], camera.K) for T in T_camera_tool]
     boxes = torch.tensor([w.box() for w in windows], dtype=torch.float64)
     crop_K = crop_intrinsics(torch.as_tensor(camera.K), boxes, size, size)
-    crop_mask = np.stack([w.sample(v.tool.astype(np.float32), size) for w, v in zip(windows, views)])
+    crop_mask = np.stack([w.sample(v.coverage, size) for w, v in zip(windows, views)])
     crop_rgb = np.stack([w.sample(v.rgb, size) for w, v in zip(windows, views)]).astype(np.float32) / 255.0
     crop_weight = np.stack([w.sample(v.visible, size) for w, v in zip(windows, views)])
 

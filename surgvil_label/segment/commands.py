@@ -41,6 +41,9 @@ def add_commands(subparsers) -> None:
     train.add_argument("--guide-radius", type=int, default=None, metavar="R",
                        help="radius (px) of the guided filter that puts the upsampled masks on the frame's edges, "
                             "0 for none (default: the --init checkpoint's, else 0)")
+    train.add_argument("--tool-edge", type=float, default=None, metavar="PX",
+                       help="how far its tool masks' edges sit outside the tool's, as measured; the fit takes it back "
+                            "(default: the --init checkpoint's, else 0)")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
     train.set_defaults(run=_train)
@@ -70,7 +73,7 @@ def _train(args) -> int:
                          seed=args.seed, workers=args.workers, threads=args.threads)
     report = train_segmenter(args.out, config, cache=args.frames, user_data=args.user_data, init=init,
                              work_width=args.work_width, needle_offset=args.needle_offset,
-                             guide_radius=args.guide_radius,
+                             guide_radius=args.guide_radius, tool_edge_px=args.tool_edge,
                              device=args.device, restart=args.restart, log=lambda line: print(line, flush=True))
     print(f"{args.out}: {report['trained']['train']['steps']} steps in {report['trained']['seconds']:.0f} s")
     return 0

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from surgvil_label.files import staged_dir, write_json
-from surgvil_label.labels import OTHER_INSTRUMENT, TOOL, TOOL_VALUES
+from surgvil_label.labels import OTHER_INSTRUMENT, TOOL, TOOL_VALUES, copy_segmenter_note
 from surgvil_label.segment.instances import InstanceConfig, Target, choose_target, track_instances
 
 MARKER = ".instances.json"  # inside a rewritten masks/: its originals are in masks_all/
@@ -61,6 +61,7 @@ def write_instances(folder: str | Path, target: Target = "auto", config: Instanc
         with staged_dir(folder / "masks_all", overwrite=True) as stage:
             for f in files:
                 shutil.copyfile(f, stage / f.name)
+            copy_segmenter_note(source, stage)
     document = _document(target, shots, seen, len(files), config)
     _write_target_masks(folder, shots, progress)
     write_json(folder / "instances.json", document)
@@ -107,6 +108,7 @@ def _write_target_masks(folder: Path, shots: list[dict], progress) -> None:
                 if progress:
                     progress(len(files) + i + 1, 2 * len(files))
         write_json(stage / MARKER, {"targets": [s["target"] for s in shots]})
+        copy_segmenter_note(folder / "masks_all", stage)
 
 
 def target_labels(labels: np.ndarray, ids: np.ndarray, target: int | None, margin: float = CONTESTED_MARGIN) -> np.ndarray:

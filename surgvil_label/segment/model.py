@@ -49,6 +49,9 @@ class SegmenterConfig:
     # squared units of the frame's brightness (0 to 1): contrast below its square root is smoothed over.
     guide_radius: int = 0
     guide_eps: float = 0.01
+    # How far its tool masks' edges sit outside the tool's, frame pixels (measured, not used
+    # to segment): written in each mask folder's note, for the fit to take back.
+    tool_edge_px: float = 0.0
 
     def __post_init__(self):
         if not 0.25 <= self.width_mult <= 1.5:
@@ -62,6 +65,8 @@ class SegmenterConfig:
         if not 0 <= self.guide_radius <= 16 or not self.guide_eps > 0:
             raise ValueError(f"guide_radius must be in [0, 16] pixels and guide_eps > 0, got {self.guide_radius}, "
                              f"{self.guide_eps}")
+        if not -1.0 <= self.tool_edge_px <= 1.0:
+            raise ValueError(f"tool_edge_px must be within [-1, 1] pixels, got {self.tool_edge_px}")
         object.__setattr__(self, "decoder_channels", tuple(int(c) for c in self.decoder_channels))
 
     def work_size(self, width: int, height: int) -> tuple[int, int]:
@@ -74,12 +79,14 @@ class SegmenterConfig:
     @classmethod
     def from_dict(cls, d: dict) -> SegmenterConfig:
         return cls(float(d["width_mult"]), int(d["work_width"]), tuple(d["decoder_channels"]),
-                   float(d.get("needle_offset", 0.0)), int(d.get("guide_radius", 0)), float(d.get("guide_eps", 0.01)))
+                   float(d.get("needle_offset", 0.0)), int(d.get("guide_radius", 0)), float(d.get("guide_eps", 0.01)),
+                   float(d.get("tool_edge_px", 0.0)))
 
     def overridden(self, work_width: int | None = None, needle_offset: float | None = None,
-                   guide_radius: int | None = None) -> SegmenterConfig:
+                   guide_radius: int | None = None, tool_edge_px: float | None = None) -> SegmenterConfig:
         """This config with the given fields replaced (None keeps a field)."""
-        given = {"work_width": work_width, "needle_offset": needle_offset, "guide_radius": guide_radius}
+        given = {"work_width": work_width, "needle_offset": needle_offset, "guide_radius": guide_radius,
+                 "tool_edge_px": tool_edge_px}
         return replace(self, **{k: v for k, v in given.items() if v is not None})
 
     def labels(self, logits: torch.Tensor) -> torch.Tensor:

@@ -1,3 +1,4 @@
+import json
 import re
 
 import cv2
@@ -6,9 +7,10 @@ import pytest
 import torch
 
 from surgvil_label.cli import main
+from surgvil_label.labels import SEGMENTER_NOTE
 from surgvil_label.segment.data import read_episode
 from surgvil_label.segment.infer import for_inference, segment_frames
-from surgvil_label.segment.model import Segmenter, load_segmenter
+from surgvil_label.segment.model import SHIPPED, Segmenter, load_segmenter
 from surgvil_label.segment.train import iou_per_class
 
 
@@ -51,6 +53,9 @@ def test_segment_writes_one_mask_per_frame_of_the_range(synth_episode, tmp_path,
     assert iou_per_class(labels, truth)["tool"] > 0.5  # frame i of the range is video frame start + i
     captured = capsys.readouterr()
     assert "5 masks" in captured.out and "segment: 5/5 frames" in captured.err
+    # The note tells the fit how far the shipped segmenter's tool edges sit out.
+    note = json.loads((out / SEGMENTER_NOTE).read_text())
+    assert note == {"checkpoint": SHIPPED.name, "tool_edge_px": load_segmenter().config.tool_edge_px}
 
 
 @pytest.mark.parametrize("args, message", [

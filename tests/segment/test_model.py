@@ -46,7 +46,7 @@ def test_missing_or_corrupt_checkpoint_says_what_to_do(tmp_path):
 @pytest.mark.parametrize("field, value, message", [
     ("width_mult", 2.0, "width_mult"), ("work_width", 300, "multiple of 32"), ("decoder_channels", (8, 8), "5 positive"),
     ("needle_offset", float("nan"), "needle_offset"), ("needle_offset", 50.0, "needle_offset"),
-    ("guide_radius", -1, "guide_radius"), ("guide_eps", 0.0, "guide_eps"),
+    ("guide_radius", -1, "guide_radius"), ("guide_eps", 0.0, "guide_eps"), ("tool_edge_px", 2.0, "tool_edge_px"),
 ])
 def test_config_rejects_bad_values(field, value, message):
     with pytest.raises(ValueError, match=message):
@@ -73,11 +73,13 @@ def test_labels_are_the_argmax_after_the_offset_ties_to_the_lower_class():
     assert torch.equal(SegmenterConfig(needle_offset=-1.0).labels(logits), expected.to(torch.uint8))
 
 
-def test_a_config_saved_without_a_needle_offset_or_guided_filter_loads_with_neither():
-    config = SegmenterConfig(needle_offset=-3.0, guide_radius=2, guide_eps=0.03)
-    older = {k: v for k, v in config.to_dict().items() if k not in ("needle_offset", "guide_radius", "guide_eps")}
+def test_a_config_saved_without_a_needle_offset_guided_filter_or_edge_loads_with_none():
+    config = SegmenterConfig(needle_offset=-3.0, guide_radius=2, guide_eps=0.03, tool_edge_px=0.3)
+    older = {k: v for k, v in config.to_dict().items()
+             if k not in ("needle_offset", "guide_radius", "guide_eps", "tool_edge_px")}
     assert SegmenterConfig.from_dict(older).needle_offset == 0.0
     assert SegmenterConfig.from_dict(older).guide_radius == 0
+    assert SegmenterConfig.from_dict(older).tool_edge_px == 0.0
     assert SegmenterConfig.from_dict(config.to_dict()) == config
 
 
