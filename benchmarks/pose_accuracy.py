@@ -13,9 +13,10 @@ depend on the number of tools (its own random stream), so `--tools 1,2` compares
 same motions with and without company; `--instances true` takes the generator's own
 instance masks instead (the fit's figure with a perfect tracker). `--masks predicted`
 segments the video with the shipped segmenter first instead of taking the ground-truth masks
-(the fit takes their edges back by the segmenter's `tool_edge_px`, from the masks' note, as
-`fit` does). `--set FIELD=VALUE` changes a FitConfig field for the run (`--set
-mask_edge_px=0` fits the segmenter's masks as they are). Each episode's line gives the
+(the fit takes their edges back by the segmenter's `tool_edge_px` and keeps each frame's
+tilt, from the masks' note, as `fit` does). `--set FIELD=VALUE` changes a FitConfig field
+for the run (`--set mask_edge_px=0 --set follow_axis_tilt=true` fits the segmenter's masks
+as drawn ones). Each episode's line gives the
 median signed depth error (negative: nearer than the truth).
 """
 
@@ -107,7 +108,10 @@ def fit_config(args) -> FitConfig:
         name, _, value = item.partition("=")
         if name not in fields:
             raise SystemExit(f"--set {item}: FitConfig has no field {name!r}")
-        overrides[name] = {"int": int, "str": str}.get(fields[name], float)(value)
+        kind = fields[name].split(" | ")[0]
+        if kind == "bool" and value.lower() not in ("true", "false"):
+            raise SystemExit(f"--set {item}: {name} is true or false")
+        overrides[name] = {"int": int, "str": str, "bool": lambda v: v.lower() == "true"}.get(kind, float)(value)
     return FitConfig(device=args.device, **overrides)
 
 

@@ -18,15 +18,15 @@ TOOL_VALUES = (TOOL, 255)
 SEGMENTER_NOTE = "segmenter.json"
 
 
-def mask_edge_px(masks: str | Path) -> float:
-    """How far the tool edges of a mask folder's masks sit outside the tool's, pixels: the figure
-    of the segmenter that made them, 0 for masks without its note (drawn on the tool's edge)."""
+def segmenter_note(masks: str | Path) -> dict | None:
+    """A mask folder's note, {"checkpoint", "tool_edge_px"}, where a segmenter made its masks; else None."""
     note = Path(masks) / SEGMENTER_NOTE
     if not note.exists():
-        return 0.0
+        return None
     try:
-        return float(json.loads(note.read_text())["tool_edge_px"])
-    except (OSError, ValueError, KeyError, TypeError) as e:
+        document = json.loads(note.read_text())
+        return {"checkpoint": str(document.get("checkpoint", "")), "tool_edge_px": float(document["tool_edge_px"])}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
         raise ValueError(f"{note}: unreadable ({e}); delete it if these masks were not made by `segment`") from None
 
 

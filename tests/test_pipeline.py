@@ -9,7 +9,7 @@ import pytest
 
 from surgvil_label import pipeline
 from surgvil_label.cli import main
-from surgvil_label.labels import mask_edge_px
+from surgvil_label.labels import segmenter_note
 from surgvil_label.pose.accuracy import pose_errors
 from surgvil_label.video import Camera, probe_video
 
@@ -121,8 +121,10 @@ def test_label_segments_the_video_itself_when_no_masks_are_given(synth_episode, 
     assert (predicted & truth).sum() / (predicted | truth).sum() > 0.8
     poses = json.loads((out / "poses.json").read_text())
     assert len(poses["frames"]) == 6
-    # The segmenter's masks come out wider: the fit took its edge figure from their note.
-    assert poses["fit"]["config"]["mask_edge_px"] == mask_edge_px(out / "masks") > 0
+    # The segmenter's masks come out wider: the fit took its edge figure from their note, and
+    # did not follow their axes' tilt.
+    assert poses["fit"]["config"]["mask_edge_px"] == segmenter_note(out / "masks")["tool_edge_px"] > 0
+    assert poses["fit"]["config"]["follow_axis_tilt"] is False
 
 
 def test_with_a_target_only_that_instrument_is_left_for_the_fit(synth_episode, tmp_path):

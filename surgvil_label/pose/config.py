@@ -43,6 +43,13 @@ class FitConfig:
     # on the tool's own edge need 0; a segmenter's come out wider, by the figure its mask
     # folder's note gives (`labels.mask_edge_px`), which None takes (0 without a note).
     mask_edge_px: float | None = None
+    # Whether each frame's start takes the tilt of its mask's shaft axis (towards or away
+    # from the camera), which comes from how the silhouette lines converge: exact from drawn
+    # masks, often degrees off from a segmenter's, whose frames keep their own tilt instead,
+    # turned onto the axis's image line. None: follow it unless the masks carry a
+    # segmenter's note. On 8 development episodes from predicted masks, keeping it took the
+    # median rotation from 3.56 to 2.81 deg; from true masks it was worse (p90 11.2 against 6.5).
+    follow_axis_tilt: bool | None = None
     min_tool_pixels: int = 150  # fewer observed tool pixels: the tool is absent
     low_confidence: float = 0.5
     device: str = "cpu"

@@ -11,7 +11,7 @@ import numpy as np
 
 from surgvil_label.files import write_json
 from surgvil_label.instruments import load_instrument
-from surgvil_label.labels import OTHER_INSTRUMENT, TOOL_VALUES, mask_edge_px
+from surgvil_label.labels import OTHER_INSTRUMENT, TOOL_VALUES, segmenter_note
 from surgvil_label.pose.calibration import DepthCalibration, load_depth_calibration
 from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.fit import EpisodeFit, Progress, fit_episode
@@ -54,7 +54,8 @@ def fit_video(video: str | Path, instrument_name: str, camera: Camera, masks: st
     """Fits frames [start, end) of `video` and returns the `poses.json` document.
 
     `cuts`: frames (counted from `start`) where a new shot begins; each shot is fitted afresh.
-    `config.mask_edge_px` None: the masks' own note says how far their edges sit out (0 without one).
+    `config.mask_edge_px` and `follow_axis_tilt` None: from the masks' note, where a segmenter made them
+    (its edge figure, and its axes' tilt not followed), else 0 and followed.
     """
     instrument = load_instrument(instrument_name)
     info = probe_video(video)
@@ -64,8 +65,11 @@ def fit_video(video: str | Path, instrument_name: str, camera: Camera, masks: st
     if (info.width, info.height) != (camera.width, camera.height):
         raise ValueError(f"camera is {camera.width}x{camera.height} but {video} is {info.width}x{info.height}")
     files = mask_files(masks, start, end, (info.width, info.height))
+    note = segmenter_note(masks)
     if config.mask_edge_px is None:
-        config = replace(config, mask_edge_px=mask_edge_px(masks))
+        config = replace(config, mask_edge_px=0.0 if note is None else note["tool_edge_px"])
+    if config.follow_axis_tilt is None:
+        config = replace(config, follow_axis_tilt=note is None)
     calibration = load_depth_calibration(instrument_name) if calibrate_depth else DepthCalibration()
     cuts = sorted(c for c in set(cuts) if 0 < c < end - start)
     fit = fit_episode(instrument, camera, _observations(video, files, camera, start, end), end - start, config, progress,

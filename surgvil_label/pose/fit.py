@@ -118,7 +118,8 @@ class _Tracker:
     def __init__(self, instrument: Instrument, camera: Camera, config: FitConfig):
         self.instrument, self.camera, self.config = instrument, camera, config
         self.frame_K = frame_intrinsics(camera, config.frame_downscale)
-        self.mask_edge_px = config.mask_edge_px or 0.0  # None: no note to say otherwise
+        # None: no note to say the masks are a segmenter's
+        self.mask_edge_px, self.follow_tilt = config.mask_edge_px or 0.0, config.follow_axis_tilt is not False
         self.history: list[tuple[torch.Tensor, torch.Tensor]] = []  # fitted (T_camera_shaft, joints)
         self.reference_loss: float | None = None  # the shot's best window image loss
         # The last fitted windows (views, present, solution) not yet fitted backwards, at most BACKWARD_WINDOWS.
@@ -238,9 +239,9 @@ class _Tracker:
 
         From true masks the closed-form axis is good to a fraction of a millimetre and a
         degree, far better than a prediction across a fast move. From a segmenter's, its
-        tilt is often degrees off, which refinement mostly mends; keeping the previous
-        frame's tilt instead helped there but hurt from true masks. Where another instrument
-        hides the tube's end, the pose keeps its place along the axis, but no nearer than the end seen.
+        tilt is often degrees off: there the pose keeps its own tilt, turned onto the axis's
+        image line (`FitConfig.follow_axis_tilt`). Where another instrument hides the tube's
+        end, the pose keeps its place along the axis, but no nearer than the end seen.
         """
         axis = self._axis(view)
         T_np = T[None].cpu().numpy().astype(float)
@@ -249,6 +250,8 @@ class _Tracker:
         origin = axis.origin
         if not axis.end_seen:
             origin = origin + max(0.0, (T_np[0, :3, 3] - origin) @ axis.direction) * axis.direction
+        if not self.follow_tilt:
+            axis = axis.with_tilt_of(T_np[0, :3, 2])
         moved = shaft_frames(origin[None], axis.direction[None], roll_of(T_np))[0]
         return torch.as_tensor(moved, device=T.device, dtype=T.dtype)
 

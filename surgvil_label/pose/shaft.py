@@ -46,10 +46,20 @@ class ShaftAxis:
         from how the two lines converge, which a segmenter's edge a pixel off can turn by
         tens of degrees along a short stretch of tube.
         """
-        normal = np.cross(self.origin, self.direction)
-        normal /= np.linalg.norm(normal)
+        normal = self._line_plane_normal()
         direction = np.cos(angle) * self.direction + np.sin(angle) * np.cross(normal, self.direction)
         return replace(self, direction=direction)
+
+    def with_tilt_of(self, direction: np.ndarray) -> ShaftAxis:
+        """This axis with the tilt of `direction` (3,): that direction turned into the plane through
+        the axis and the camera centre, so it projects onto the axis's image line."""
+        normal = self._line_plane_normal()
+        inside = direction - (direction @ normal) * normal
+        return replace(self, direction=inside / np.linalg.norm(inside))
+
+    def _line_plane_normal(self) -> np.ndarray:
+        normal = np.cross(self.origin, self.direction)
+        return normal / np.linalg.norm(normal)
 
 
 def shaft_axis_from_mask(tool: np.ndarray, K: np.ndarray, radius: float = SHAFT_RADIUS,

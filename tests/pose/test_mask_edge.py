@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from surgvil_label.labels import SEGMENTER_NOTE, mask_edge_px
+from surgvil_label.labels import SEGMENTER_NOTE, segmenter_note
 from surgvil_label.pose.shaft import shaft_axis_from_mask
 from surgvil_label.pose.targets import shifted_coverage
 from surgvil_label.video import Camera
@@ -58,13 +58,14 @@ def test_the_shaft_axis_takes_back_a_wider_edge(synth_episode):
         assert abs(taken_back - exact) < 0.25 * abs(naive - exact)
 
 
-def test_a_folder_without_a_note_has_edges_on_the_tool_and_a_broken_note_is_named(tmp_path):
-    assert mask_edge_px(tmp_path) == 0.0
+def test_a_folder_without_a_note_has_none_and_a_broken_note_is_named(tmp_path):
+    assert segmenter_note(tmp_path) is None
     (tmp_path / SEGMENTER_NOTE).write_text(json.dumps({"checkpoint": "s.safetensors", "tool_edge_px": 0.3}))
-    assert mask_edge_px(tmp_path) == 0.3
-    (tmp_path / SEGMENTER_NOTE).write_text("{not json")
-    with pytest.raises(ValueError, match=f"{SEGMENTER_NOTE}: unreadable"):
-        mask_edge_px(tmp_path)
+    assert segmenter_note(tmp_path) == {"checkpoint": "s.safetensors", "tool_edge_px": 0.3}
+    for broken in ("{not json", "[]", '{"tool_edge_px": "wide"}'):
+        (tmp_path / SEGMENTER_NOTE).write_text(broken)
+        with pytest.raises(ValueError, match=f"{SEGMENTER_NOTE}: unreadable"):
+            segmenter_note(tmp_path)
 
 
 @pytest.mark.slow
@@ -86,6 +87,7 @@ def test_a_fit_takes_back_the_edge_its_masks_note_gives(synth_episode, tmp_path)
         assert result.returncode == 0, result.stderr
         poses = json.loads(out.read_text())
         assert poses["fit"]["config"]["mask_edge_px"] == (1.0 if name == "note" else 0.0)
+        assert poses["fit"]["config"]["follow_axis_tilt"] is False  # a segmenter's masks, by their note
         bias[name] = np.median([f["T_camera_tool"][2][3] for f in poses["frames"]] - truth)
     assert bias["overridden"] < -0.002  # the wider masks, taken as they are, pull the tool nearer
     assert abs(bias["note"]) < 0.3 * abs(bias["overridden"])
@@ -101,6 +103,6 @@ def test_imported_masks_and_the_instances_stage_keep_the_note(synth_episode, tmp
     folder = tmp_path / "ep"
     pipeline.create_episode(folder, clip / "video.mp4", "lnd", "t", Camera.load(clip / "camera.json"), target="auto")
     pipeline.import_masks(folder, masks)
-    assert mask_edge_px(folder / "masks") == 0.3
+    assert segmenter_note(folder / "masks")["tool_edge_px"] == 0.3
     pipeline.run_instances(folder)
-    assert mask_edge_px(folder / "masks") == 0.3 and mask_edge_px(folder / "masks_all") == 0.3
+    assert segmenter_note(folder / "masks") == segmenter_note(folder / "masks_all") == segmenter_note(masks)

@@ -107,3 +107,16 @@ def test_a_tilted_axis_projects_onto_the_same_image_line():
     normal = np.array([b[1] - a[1], a[0] - b[0]]) / np.linalg.norm(b - a)
     for s in (-0.03, 0.01, 0.04):
         assert abs((pixel(tilted.origin + s * tilted.direction) - a) @ normal) < 1e-6
+
+
+def test_an_axis_takes_another_directions_tilt_on_its_own_image_line():
+    K = Camera.from_fov(960, 540).K
+    axis = ShaftAxis(origin=np.array([0.01, -0.005, 0.1]), direction=np.array([0.6, 0.2, 0.4]) / np.linalg.norm([0.6, 0.2, 0.4]),
+                     edge_residual_px=0.0)
+    tilted = axis.tilted(np.radians(12.0))
+    # A direction off the axis's plane by a turn about the axis itself: only its tilt is kept.
+    off_plane = tilted.direction + 0.1 * np.cross(axis.origin, axis.direction) / np.linalg.norm(np.cross(axis.origin, axis.direction))
+    kept = axis.with_tilt_of(off_plane)
+    np.testing.assert_allclose(kept.direction, tilted.direction, atol=1e-12)
+    np.testing.assert_allclose(axis.with_tilt_of(axis.direction).direction, axis.direction, atol=1e-12)
+    assert kept.origin is axis.origin and np.linalg.norm(kept.direction) == pytest.approx(1.0)
