@@ -38,12 +38,17 @@ def shifted_coverage(mask: np.ndarray, edge_px: float) -> np.ndarray:
     centres on either side; each pixel's signed distance to it comes from the distance
     transforms of the mask and of its complement (OpenCV's, exact Euclidean).
     """
-    if edge_px == 0:
-        return mask.astype(np.float32)
-    inside = mask.astype(np.uint8)
-    signed = np.where(mask, cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE),
-                      -cv2.distanceTransform(1 - inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)) - np.where(mask, 0.5, -0.5)
-    return np.clip(signed + 0.5 - edge_px, 0.0, 1.0).astype(np.float32)
+    coverage = mask.astype(np.float32)
+    x, y, w, h = cv2.boundingRect(mask.astype(np.uint8))
+    if edge_px == 0 or w == 0:
+        return coverage
+    # Only pixels within 1.5 px of the edge change (|edge_px| <= 1): the box around the mask will do.
+    box = np.s_[max(y - 2, 0) : y + h + 2, max(x - 2, 0) : x + w + 2]
+    inside = mask[box].astype(np.uint8)
+    signed = np.where(inside > 0, cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) - 0.5,
+                      0.5 - cv2.distanceTransform(1 - inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE))
+    coverage[box] = np.clip(signed + 0.5 - edge_px, 0.0, 1.0)
+    return coverage
 
 
 def frame_intrinsics(camera: Camera, factor: int) -> np.ndarray:
