@@ -125,6 +125,7 @@ class _Tracker:
         # The last fitted windows (views, present, solution) not yet fitted backwards, at most BACKWARD_WINDOWS.
         self.recent: list[tuple[list[FrameViews], list[FrameViews], Solution]] = []
         self.opening = False  # whether the shot's first windows are still to be fitted backwards
+        self.axes: dict[int, ShaftAxis | None] = {}  # each frame's shaft axis, by frame index
 
     def fit_window(self, views: list[FrameViews]) -> tuple[list[FrameFit | None], list[FrameFit]]:
         """The window's fits (None before the episode's first tool), and earlier frames fitted again."""
@@ -232,7 +233,11 @@ class _Tracker:
         return torch.stack([t for t, _ in starts]), torch.stack([j for _, j in starts])
 
     def _axis(self, view: FrameViews) -> ShaftAxis | None:
-        return shaft_axis_from_mask(view.tool, self.camera.K, hidden=view.hidden, edge_px=self.mask_edge_px)
+        # Each frame's axis is wanted again by the backward sweeps and fresh searches.
+        if view.index not in self.axes:
+            self.axes[view.index] = shaft_axis_from_mask(view.tool, self.camera.K, hidden=view.hidden,
+                                                         edge_px=self.mask_edge_px)
+        return self.axes[view.index]
 
     def _onto_shaft_axis(self, view: FrameViews, T: torch.Tensor) -> torch.Tensor:
         """A shaft pose (4, 4) moved onto the shaft axis this frame's mask shows, roll kept.
