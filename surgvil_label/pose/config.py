@@ -41,7 +41,7 @@ class FitConfig:
     # How far the observed masks' edges sit outside the tool's, video pixels: the fit compares
     # its renders with the masks shifted inward by this much (negative: outward). Masks drawn
     # on the tool's own edge need 0; a segmenter's come out wider, by the figure its mask
-    # folder's note gives (`labels.mask_edge_px`), which None takes (0 without a note).
+    # folder's note gives (`labels.segmenter_note`), which None takes (0 without a note).
     mask_edge_px: float | None = None
     # Whether each frame's start takes the tilt of its mask's shaft axis (towards or away
     # from the camera), which comes from how the silhouette lines converge: exact from drawn
