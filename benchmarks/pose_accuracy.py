@@ -16,8 +16,8 @@ segments the video with the shipped segmenter first instead of taking the ground
 (the fit takes their edges back by the segmenter's `tool_edge_px` and keeps each frame's
 tilt, from the masks' note, as `fit` does). `--set FIELD=VALUE` changes a FitConfig field
 for the run (`--set mask_edge_px=0 --set follow_axis_tilt=true` fits the segmenter's masks
-as drawn ones). Each episode's line gives the
-median signed depth error (negative: nearer than the truth).
+as drawn ones). Each episode's line gives its median signed depth error (negative: nearer
+than the truth).
 """
 
 import argparse
@@ -101,7 +101,8 @@ def run(tools: int, args) -> tuple[dict, float, int]:
 
 
 def fit_config(args) -> FitConfig:
-    """FitConfig with the --set fields; mask_edge_px is left to the masks' note otherwise, as `fit` leaves it."""
+    """FitConfig with the --set fields; mask_edge_px and follow_axis_tilt are otherwise left to the masks' note,
+    as `fit` leaves them."""
     fields = {f.name: f.type for f in dataclasses.fields(FitConfig)}
     overrides = {}
     for item in args.set:

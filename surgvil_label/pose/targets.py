@@ -39,8 +39,10 @@ def shifted_coverage(mask: np.ndarray, edge_px: float) -> np.ndarray:
     transforms of the mask and of its complement (OpenCV's, exact Euclidean).
     """
     coverage = mask.astype(np.float32)
+    if edge_px == 0:
+        return coverage
     x, y, w, h = cv2.boundingRect(mask.astype(np.uint8))
-    if edge_px == 0 or w == 0:
+    if w == 0:
         return coverage
     # Only pixels within 1.5 px of the edge change (|edge_px| <= 1): the box around the mask will do.
     box = np.s_[max(y - 2, 0) : y + h + 2, max(x - 2, 0) : x + w + 2]
