@@ -128,7 +128,7 @@ def _needle_line(folder: Path, first_labels: np.ndarray) -> str | None:
 def _pose_errors(folder: Path, predicted: np.ndarray, tool_edge_px: float) -> tuple[dict, dict]:
     """Pose errors of the fit from the predicted masks, with the note `segment` writes beside
     them (the segmenter's `tool_edge_px`), and of the fit from the true ones."""
-    from surgvil_label.labels import SEGMENTER_NOTE
+    from surgvil_label.labels import write_segmenter_note
     from surgvil_label.pose.accuracy import pose_errors
     from surgvil_label.pose.episode import fit_video, load_camera
 
@@ -136,7 +136,7 @@ def _pose_errors(folder: Path, predicted: np.ndarray, tool_edge_px: float) -> tu
     masks.mkdir()
     for k, labels in enumerate(predicted):
         cv2.imwrite(str(masks / f"{k:06d}.png"), labels.astype(np.uint8))
-    (masks / SEGMENTER_NOTE).write_text(json.dumps({"checkpoint": "benchmark", "tool_edge_px": tool_edge_px}))
+    write_segmenter_note(masks, "benchmark", tool_edge_px)
     gt = json.loads((folder / "gt.json").read_text())
     camera = load_camera(folder / "camera.json")
     return tuple(pose_errors(fit_video(folder / "video.mp4", gt["instrument"], camera, m), gt) for m in (masks, folder / "masks"))

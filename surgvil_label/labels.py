@@ -5,6 +5,8 @@ import json
 import shutil
 from pathlib import Path
 
+from surgvil_label.files import write_json
+
 BACKGROUND = 0
 TOOL = 1  # 255 is read as tool too
 NEEDLE = 2
@@ -28,6 +30,11 @@ def segmenter_note(masks: str | Path) -> dict | None:
         return {"checkpoint": str(document.get("checkpoint", "")), "tool_edge_px": float(document["tool_edge_px"])}
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
         raise ValueError(f"{note}: unreadable ({e}); delete it if these masks were not made by `segment`") from None
+
+
+def write_segmenter_note(masks: str | Path, checkpoint: str, tool_edge_px: float) -> None:
+    """Writes the note of a folder of masks a segmenter made (read back by `segmenter_note`)."""
+    write_json(Path(masks) / SEGMENTER_NOTE, {"checkpoint": checkpoint, "tool_edge_px": float(tool_edge_px)})
 
 
 def copy_segmenter_note(source: str | Path, destination: str | Path) -> None:

@@ -15,8 +15,8 @@ from torch import nn
 from torch.nn import functional as F
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
-from surgvil_label.files import staged_dir, write_json
-from surgvil_label.labels import SEGMENTER_NOTE
+from surgvil_label.files import staged_dir
+from surgvil_label.labels import write_segmenter_note
 from surgvil_label.segment.augment import pad_to_stride
 from surgvil_label.segment.data import to_working
 from surgvil_label.segment.edges import guided_filter
@@ -93,7 +93,7 @@ def segment_video(video: str | Path, out_dir: str | Path, start: int = 0, end: i
                   progress: Progress | None = None, overwrite: bool = False) -> SegmentResult:
     """Writes `out_dir/NNNNNN.png` for video frames [start, end), numbered from `start`.
 
-    The folder appears only when every mask is written, with its note (`labels.SEGMENTER_NOTE`):
+    The folder appears only when every mask is written, with its note (`labels.segmenter_note`):
     the checkpoint and how far its tool edges sit out. `checkpoint` defaults to the shipped
     segmenter; `end` to the video's end.
     """
@@ -117,6 +117,5 @@ def segment_video(video: str | Path, out_dir: str | Path, start: int = 0, end: i
         written = len(list(stage.glob("*.png")))
         if written != total:
             raise ValueError(f"{Path(video).name}: decoded {written} of frames [{start}, {end}); the file may be truncated")
-        write_json(stage / SEGMENTER_NOTE, {"checkpoint": Path(checkpoint or SHIPPED).name,
-                                            "tool_edge_px": model.config.tool_edge_px})
+        write_segmenter_note(stage, Path(checkpoint or SHIPPED).name, model.config.tool_edge_px)
     return SegmentResult(Path(out_dir), total, time.perf_counter() - started)
