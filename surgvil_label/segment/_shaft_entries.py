@@ -96,7 +96,7 @@ def _shafts(comp: np.ndarray, preds: list[np.ndarray], config: InstanceConfig) -
         if len(own):
             run = runs[max(own, key=lambda i: len(runs[i]))]
             others = np.any([p for j, p in enumerate(preds) if j != k], axis=0)
-            band = _shaft_band(comp, run, preds[k] & ~others, config)
+            band = _shaft_band(comp, run, preds[k] & ~others, config, others & ~preds[k])
         shafts.append(None if band is None else (band, run.mean(0)))
     return shafts
 
@@ -123,9 +123,17 @@ def _entry_axis(comp: np.ndarray, run: np.ndarray, own: np.ndarray, config: Inst
     return start + ((mean - start) @ normal) * normal, direction, half
 
 
-def _shaft_band(comp: np.ndarray, run: np.ndarray, own: np.ndarray, config: InstanceConfig) -> np.ndarray | None:
+def _shaft_band(comp: np.ndarray, run: np.ndarray, own: np.ndarray, config: InstanceConfig,
+                foreign: np.ndarray | None = None) -> np.ndarray | None:
     """The pixels (H, W) bool of the shaft entering `comp` at border run (N, 2) x, y, or None
-    where it is seen for less than its width; its axis is fitted to `comp & own` near the run."""
+    where it is seen for less than its width; its axis is fitted to `comp & own` near the run.
+
+    `foreign` (H, W) bool: where other instruments are expected. Another instrument
+    crossing over the shaft covers its axis for about a width; one meeting it end to end,
+    nearly in line, covers it on and on, with edges that go on as the shaft's would (held
+    in line by the crossing rows, whose edges are not seen). The band ends where its axis
+    has run inside `foreign` for longer than `config.foreign_run_widths` shaft widths.
+    """
     axis = _entry_axis(comp, run, own, config)
     if axis is None:
         return None
@@ -135,9 +143,12 @@ def _shaft_band(comp: np.ndarray, run: np.ndarray, own: np.ndarray, config: Inst
     # column = px across it (the axis in the middle); 2 = outside the image.
     reach, length = int(np.ceil(3 * half)) + 1, int(np.hypot(*comp.shape))
     along, across = np.mgrid[:length, -reach:reach + 1].astype(np.float32)
-    strip = cv2.remap(comp.astype(np.uint8), (origin[0] + along * direction[0] + across * normal[0]).astype(np.float32),
-                      (origin[1] + along * direction[1] + across * normal[1]).astype(np.float32), cv2.INTER_NEAREST,
-                      borderMode=cv2.BORDER_CONSTANT, borderValue=2)
+    map_x = (origin[0] + along * direction[0] + across * normal[0]).astype(np.float32)
+    map_y = (origin[1] + along * direction[1] + across * normal[1]).astype(np.float32)
+    strip = cv2.remap(comp.astype(np.uint8), map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                      borderValue=2)
+    axis_foreign = np.zeros(length, bool) if foreign is None else cv2.remap(
+        foreign.astype(np.uint8), map_x[:, reach:reach + 1], map_y[:, reach:reach + 1], cv2.INTER_NEAREST)[:, 0] > 0
     # Per row, the edges (first column, one past the last) of the component's run through the axis.
     off, rows = strip != 1, np.arange(length)
     lo, hi = reach - np.argmax(off[:, reach::-1], axis=1), reach + np.argmax(off[:, reach:], axis=1)
@@ -148,8 +159,16 @@ def _shaft_band(comp: np.ndarray, run: np.ndarray, own: np.ndarray, config: Inst
     # alongside, moves an edge suddenly against the rows just before.
     tolerance = max(2.0, config.band_edge_frac * half)
     edges, seen = [], []
+    foreign_since = None  # (row, rows seen) where the axis entered `foreign`
     for row in range(length):
         if strip[row, reach] != 1:
+            break
+        if not axis_foreign[row]:
+            foreign_since = None
+        elif foreign_since is None:
+            foreign_since = (row, len(seen))
+        elif row - foreign_since[0] > 2 * half * config.foreign_run_widths:
+            edges, seen = edges[: foreign_since[0]], seen[: foreign_since[1]]
             break
         if unknown[row]:
             edges.append((lo[row], hi[row]))

@@ -45,13 +45,15 @@ class InstanceConfig:
     entry_inset_frac: float = 0.1  # entries are looked for this far inside the image border
     entry_depth_frac: float = 0.3  # a newly entering shaft's axis is fitted this deep into the image
     band_edge_frac: float = 0.3  # a shaft ends where an edge jumps this fraction of its half-width
+    foreign_run_widths: float = 1.5  # ... or where its axis runs this many widths inside another's predicted region
     snap_px: int = 20  # a target point this close to an instrument selects it
     # Tracking runs on masks at most this wide (larger ones are shrunk, the ids scaled back up):
     # the px settings above hold at that size, and it is fast.
     work_width: int = 320
 
     def __post_init__(self):
-        if self.open_radius_px < 0 or not 0 <= self.min_area_frac < 1 or self.memory_frames < 0:
+        if (self.open_radius_px < 0 or not 0 <= self.min_area_frac < 1 or self.memory_frames < 0
+                or not self.foreign_run_widths > 0):
             raise ValueError(f"bad instance config: {self}")
 
 

@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 from surgvil_label.segment.instance_folder import MARKER, target_labels, write_instances
-from surgvil_label.segment.instances import choose_target, identity_switches, parse_target, track_instances
+from surgvil_label.segment._shaft_entries import _border_runs, _shaft_band
+from surgvil_label.segment.instances import (InstanceConfig, choose_target, identity_switches, parse_target,
+                                             track_instances)
 
 H, W = 120, 160
 
@@ -123,6 +125,42 @@ def test_instruments_meeting_tip_to_tip_keep_the_boundary_between_them():
     # (the first frame, with no history, is split by where the shafts enter, a little less closely).
     ious = [min(iou(p == majority(pred[0], gt[0], k), g == k) for k in (1, 2)) for p, g in zip(pred, gt)]
     assert ious[0] > 0.8 and min(ious[1:]) > 0.88
+
+
+def left_shaft_band(comp, own, foreign):
+    """The band of the shaft entering `comp` at the left border, its axis fitted to `own`."""
+    config = InstanceConfig()
+    runs = _border_runs(comp, max(3, int(config.entry_min_frac * H)), int(config.entry_inset_frac * H))
+    return _shaft_band(comp, min(runs, key=lambda run: run.mean(0)[0]), own, config, foreign)
+
+
+def test_a_shaft_band_ends_where_it_runs_on_into_another_instrument_met_in_line():
+    """Two shafts of one width meeting end to end on one line are one straight bar: edges alone cannot end
+    the first; the second's expected place does. Another crossing over it does not end it."""
+    bar = np.zeros((H, W), bool)
+    bar[54:66, :] = True
+    left, right = bar & (np.arange(W) < 80), bar & (np.arange(W) >= 80)
+    assert np.nonzero(left_shaft_band(bar, left, None))[1].max() == W - 1  # without: it runs on to the border
+    band = left_shaft_band(bar, left, right)
+    assert np.array_equal(band, left)
+    crossing = np.zeros((H, W), bool)
+    crossing[:, 74:86] = True
+    band = left_shaft_band(bar | crossing, left, crossing)
+    assert np.nonzero(band)[1].max() == W - 1 and np.array_equal(band & ~crossing, bar & ~crossing)
+
+
+@pytest.mark.slow
+def test_a_target_met_end_to_end_in_a_synthetic_episode_keeps_its_pixels(tmp_path):
+    """Development episode 600002 (2 tools): the other needle driver meets the primary one nearly in line, and
+    its shaft's band once ran on along the primary's shaft and took it whole from frame 20 on."""
+    from surgvil_label.synth import SynthConfig, synthesize_episode
+
+    synthesize_episode(tmp_path, SynthConfig(instrument="lnd", frames=60, seed=600002, tools=2))
+    gt = [cv2.imread(str(tmp_path / "instances" / f"{t:06d}.png"), cv2.IMREAD_GRAYSCALE) for t in range(60)]
+    pred = list(track_instances(g > 0 for g in gt))
+    primary = majority(pred[0], gt[0], 1)
+    ious = [iou(p == primary, g == 1) for p, g in zip(pred, gt)]
+    assert min(ious) > 0.5 and np.mean(ious) > 0.85
 
 
 def test_specks_are_dropped_and_thin_parts_kept_with_their_instrument():
