@@ -42,6 +42,12 @@ DRIFT_RATIO = 1.3
 # leaves behind the windows that drifted into it. The two windows before either are fitted
 # again backwards, from the frames after them: development rotation 2.27 -> 1.95 deg.
 BACKWARD_WINDOWS = 2
+# While the wrist is hidden (behind another instrument, past the frame's edge) nothing
+# holds roll, wrist and jaws but the motion before, and the pose that comes out of the
+# occlusion can sit in a wrong basin whose loss is no higher than the shot's best. A
+# window whose wrist is seen again (median share at least WRIST_SEEN_AGAIN) after one that
+# hardly showed it (below WRIST_HIDDEN) is therefore searched afresh too.
+WRIST_HIDDEN, WRIST_SEEN_AGAIN = 0.3, 0.6
 
 
 @dataclass
@@ -126,24 +132,27 @@ class _Tracker:
         self.recent: list[tuple[list[FrameViews], list[FrameViews], Solution]] = []
         self.opening = False  # whether the shot's first windows are still to be fitted backwards
         self.axes: dict[int, ShaftAxis | None] = {}  # each frame's shaft axis, by frame index
+        self.wrist_seen = 1.0  # the median share of the wrist the last window showed
 
     def fit_window(self, views: list[FrameViews]) -> tuple[list[FrameFit | None], list[FrameFit]]:
         """The window's fits (None before the episode's first tool), and earlier frames fitted again."""
         present = [v for v in views if v.tool_pixels >= self.config.min_tool_pixels]
         if present and not self.history:
             present = self._start(present)
-            self.reference_loss, self.recent, self.opening = None, [], True
+            self.reference_loss, self.recent, self.opening, self.wrist_seen = None, [], True, 1.0
         solution, revised = None, []
         if present:
             solution = self._refined(present)
             searched_afresh = False
-            if self._drifted(solution):
-                tracked, solution = solution, self._recovered(present, solution)
+            drifted = self._drifted(solution)  # (which also keeps the shot's best loss)
+            if drifted or self._wrist_seen_again(solution):
+                tracked, solution = solution, self._recovered(present, solution, drifted)
                 searched_afresh = solution is not tracked
             # Where a fresh search was kept, the windows before it had drifted too.
             if searched_afresh or (self.opening and len(self.recent) == BACKWARD_WINDOWS):
                 revised, self.recent, self.opening = self._backwards(solution), [], False
             self.recent = (self.recent + [(views, present, solution)])[-BACKWARD_WINDOWS:]
+            self.wrist_seen = float(solution.wrist_seen.median())
             self.history += list(zip(solution.T_camera_shaft, solution.joints))
             self.history = self.history[-3:]
         return frame_fits(self.instrument, self.camera, views, present, solution, self.config), revised
@@ -180,8 +189,14 @@ class _Tracker:
             self.reference_loss = loss
         return loss > DRIFT_RATIO * self.reference_loss
 
-    def _recovered(self, present: list[FrameViews], solution: Solution) -> Solution:
-        """The window fitted again from its last frame's first-frame search, if that explains it better."""
+    def _wrist_seen_again(self, solution: Solution) -> bool:
+        return self.wrist_seen < WRIST_HIDDEN and float(solution.wrist_seen.median()) >= WRIST_SEEN_AGAIN
+
+    def _recovered(self, present: list[FrameViews], solution: Solution, drifted: bool = True) -> Solution:
+        """The window fitted again from its last frame's first-frame search, if that explains it better.
+
+        `drifted`: searched because its loss rose (not only because its wrist is seen again).
+        """
         tracked, view = self.history, present[-1]
         axis = self._axis(view)
         # A shaft does not turn round within a window: an axis pointing the other way has
@@ -193,8 +208,9 @@ class _Tracker:
             if self._image_loss(again) < self._image_loss(solution):
                 self.reference_loss = min(self.reference_loss, self._image_loss(again))
                 return again
-        # The loss rose with the scene, not by drift: that level is the shot's new normal.
-        self.history, self.reference_loss = tracked, self._image_loss(solution)
+        self.history = tracked
+        if drifted:  # the loss rose with the scene, not by drift: that level is the shot's new normal
+            self.reference_loss = self._image_loss(solution)
         return solution
 
     def _image_loss(self, solution: Solution) -> float:

@@ -26,8 +26,9 @@ def episode(synth_episode):
     return synth_episode(instrument="mcs", frames=FRAMES, width=960, height=540, seed=21)
 
 
-def fitted_from_a_wrong_basin(episode, monkeypatch, drift_ratio: float) -> dict:
-    """Errors of one window fitted by a tracker whose last pose is the truth rolled by 90 deg."""
+def fitted_from_a_wrong_basin(episode, monkeypatch, drift_ratio: float, wrist_seen_before: float = 1.0) -> dict:
+    """Errors of one window fitted by a tracker whose last pose is the truth rolled by 90 deg,
+    after a window that showed `wrist_seen_before` of the wrist."""
     monkeypatch.setattr(fit, "DRIFT_RATIO", drift_ratio)
     gt = json.loads((episode / "gt.json").read_text())
     instrument, camera, config = load_instrument("mcs"), load_camera(episode / "camera.json"), FitConfig()
@@ -42,6 +43,7 @@ def fitted_from_a_wrong_basin(episode, monkeypatch, drift_ratio: float) -> dict:
                             config.crop_size, "cpu")
     tracker.reference_loss = float(frame_loss(instrument, T_true, q_true, targets, config)[0])
     tracker.history = [(T_true[0] @ roll_about_shaft(torch.tensor([math.pi / 2]))[0], q_true[0])]
+    tracker.wrist_seen = wrist_seen_before
     frames, _ = tracker.fit_window(views)
     poses = {"instrument": "mcs", "frames": [f.to_json() for f in frames]}
     return pose_errors(poses, {**gt, "frames": gt["frames"][:FRAMES]})
@@ -59,6 +61,15 @@ def test_a_drifted_tracker_finds_the_right_basin_again(episode, monkeypatch):
 def test_without_the_fresh_search_the_wrong_basin_sticks(episode, monkeypatch):
     errors = fitted_from_a_wrong_basin(episode, monkeypatch, math.inf)
     assert np.median(errors["rotation_deg"]) > 30
+
+
+@pytest.mark.slow
+def test_a_wrist_seen_again_after_an_occlusion_is_searched_afresh(episode, monkeypatch):
+    """The pose carried through an occlusion can sit in a wrong basin whose loss does not
+    look drifted (no drift test here): the window that shows the wrist again is searched afresh."""
+    errors = fitted_from_a_wrong_basin(episode, monkeypatch, math.inf, wrist_seen_before=0.1)
+    assert np.median(errors["rotation_deg"]) < 15
+    assert np.median(errors["tip_m"]) < 0.004
 
 
 def test_an_axis_pointing_back_along_the_shaft_is_not_taken_for_it():
