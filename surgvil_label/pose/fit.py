@@ -5,10 +5,10 @@ frames go in windows, each frame starting from the last fitted pose moved on at 
 velocity, and the window's frames are optimised together. Frames whose tool is absent are
 skipped (their pose is held and flagged), so they never pull on their neighbours. A scene
 cut starts afresh: no window spans it and nothing is carried across it. A window that
-explains its frames much worse than the shot's best did is searched afresh too, and the
-fresh fit kept where it does better. A shot's first windows, and those before a kept fresh
-search, are also fitted backwards from the frames after them, each kept where that
-explains it better.
+explains its frames much worse than the shot's best did is searched afresh too, as is one
+that shows the wrist again after an occlusion, and the fresh fit kept where it does
+better. A shot's first windows, and those before a kept fresh search, are also fitted
+backwards from the frames after them, each kept where that explains it better.
 """
 
 from __future__ import annotations
