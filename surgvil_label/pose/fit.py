@@ -192,7 +192,7 @@ class _Tracker:
     def _wrist_seen_again(self, solution: Solution) -> bool:
         return self.wrist_seen < WRIST_HIDDEN and float(solution.wrist_seen.median()) >= WRIST_SEEN_AGAIN
 
-    def _recovered(self, present: list[FrameViews], solution: Solution, drifted: bool = True) -> Solution:
+    def _recovered(self, present: list[FrameViews], solution: Solution, drifted: bool) -> Solution:
         """The window fitted again from its last frame's first-frame search, if that explains it better.
 
         `drifted`: searched because its loss rose (not only because its wrist is seen again).
