@@ -7,8 +7,10 @@ skipped (their pose is held and flagged), so they never pull on their neighbours
 cut starts afresh: no window spans it and nothing is carried across it. A window that
 explains its frames much worse than the shot's best did is searched afresh too, as is one
 that shows the wrist again after an occlusion, and the fresh fit kept where it does
-better. A shot's first windows, and those before a kept fresh search, are also fitted
-backwards from the frames after them, each kept where that explains it better.
+better; so is one whose frames are explained better with a blade swung back onto the
+blades seen (`search.blade_swings`). A shot's first windows, and those before a kept
+fresh search, are also fitted backwards from the frames after them, each kept where that
+explains it better.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from surgvil_label.pose.frames import roll_of, shaft_frames
 from surgvil_label.pose.initial import fit_first_frame
 from surgvil_label.pose.optimize import Solution, refine
 from surgvil_label.pose.quality import FrameFit, frame_fits, held_absent
-from surgvil_label.pose.search import search_around
+from surgvil_label.pose.search import blade_swings, frame_loss, search_around
 from surgvil_label.pose.shaft import ShaftAxis, shaft_axis_from_mask
 from surgvil_label.pose.targets import FrameViews, build_targets, frame_intrinsics
 from surgvil_label.video import Camera
@@ -48,6 +50,11 @@ BACKWARD_WINDOWS = 2
 # window whose wrist is seen again (median share at least WRIST_SEEN_AGAIN) after one that
 # hardly showed it (below WRIST_HIDDEN) is therefore searched afresh too.
 WRIST_HIDDEN, WRIST_SEEN_AGAIN = 0.3, 0.6
+# A fit can swing one blade open along the line of sight to cover a mask's rounded corners,
+# the wrist's yaw making up for it (`search.blade_swings`); tracking keeps that basin. A
+# window whose frames are mostly explained better by a swing back, unrefined, by this
+# share of their loss, is fitted again from the swings.
+SWING_MARGIN = 0.01
 
 
 @dataclass
@@ -148,6 +155,9 @@ class _Tracker:
             if drifted or self._wrist_seen_again(solution):
                 tracked, solution = solution, self._recovered(present, solution, drifted)
                 searched_afresh = solution is not tracked
+            if not searched_afresh:
+                tracked, solution = solution, self._swung(present, solution)
+                searched_afresh = solution is not tracked
             # Where a fresh search was kept, the windows before it had drifted too.
             if searched_afresh or (self.opening and len(self.recent) == BACKWARD_WINDOWS):
                 revised, self.recent, self.opening = self._backwards(solution), [], False
@@ -178,7 +188,9 @@ class _Tracker:
         return revised
 
     def _refined(self, present: list[FrameViews]) -> Solution:
-        T0, q0 = self._searched_starts(present)
+        return self._refined_from(present, *self._searched_starts(present))
+
+    def _refined_from(self, present: list[FrameViews], T0: torch.Tensor, q0: torch.Tensor) -> Solution:
         tool = self.instrument.tool_pose(T0, q0).cpu().numpy()
         targets = build_targets(present, tool, self.camera, self.frame_K, self.config.crop_size, self.config.device)
         return refine(self.instrument, T0, q0, targets, self.config, self.config.iterations, self._anchors())
@@ -212,6 +224,34 @@ class _Tracker:
         if drifted:  # the loss rose with the scene, not by drift: that level is the shot's new normal
             self.reference_loss = self._image_loss(solution)
         return solution
+
+    def _swung(self, present: list[FrameViews], solution: Solution) -> Solution:
+        """The window fitted again from its frames' better blade swings, if that explains it better."""
+        starts = self._better_swings(present, solution)
+        if starts is None:
+            return solution
+        again = self._refined_from(present, solution.T_camera_shaft, starts)
+        if self._image_loss(again) < self._image_loss(solution):
+            self.reference_loss = min(self.reference_loss, self._image_loss(again))
+            return again
+        return solution
+
+    def _better_swings(self, present: list[FrameViews], solution: Solution) -> torch.Tensor | None:
+        """Each frame's joints (B, 3): its best blade swing (`search.blade_swings`) where that explains
+        the frame better, unrefined, by SWING_MARGIN, else its own; None where most frames have none."""
+        T, q = solution.T_camera_shaft, solution.joints
+        tool = self.instrument.tool_pose(T, q).cpu().numpy()
+        jaw_high = self.instrument.joint_limits["jaw"][1]
+        ratios, starts = [], []
+        for k, view in enumerate(present):
+            targets = build_targets([view], tool[k : k + 1], self.camera, self.frame_K, self.config.crop_size,
+                                    self.config.device)
+            joints = self.instrument.clamp_joints(torch.cat([q[k : k + 1], blade_swings(q[k], jaw_high)]))
+            loss = frame_loss(self.instrument, T[k].expand(len(joints), 4, 4), joints, targets, self.config)
+            best = int(torch.argmin(loss[1:])) + 1
+            ratios.append(float(loss[best] / loss[0]))
+            starts.append(joints[best] if ratios[-1] < 1 - SWING_MARGIN else q[k])
+        return torch.stack(starts) if np.median(ratios) < 1 - SWING_MARGIN else None
 
     def _image_loss(self, solution: Solution) -> float:
         """Median over the window of the loss without its temporal term."""

@@ -32,6 +32,7 @@ INNER_REACH = np.radians([12.0, 12.0, 12.0, 10.0]) + 1e-9
 INNER = np.all(np.abs(GRID) <= INNER_REACH, axis=1)
 CLOSED_JAW = np.radians(5.0)
 RERANKED = 8
+SWING_JAW_FRACTIONS = (0.06, 0.25, 0.45, 0.65, 0.8)  # of the jaw's range, for `blade_swings`
 STEP_PENALTY = 0.005  # loss per squared radian of step: a 24 deg step costs 0.0009
 
 
@@ -80,6 +81,20 @@ def _closing_steps(q: torch.Tensor) -> torch.Tensor:
     jaw = q[2]
     zero = torch.zeros_like(jaw)
     return torch.stack([torch.stack([zero, zero, side * 0.5 * jaw, q.new_tensor(CLOSED_JAW) - jaw]) for side in (1.0, -1.0)])
+
+
+def blade_swings(q: torch.Tensor, jaw_high: float) -> torch.Tensor:
+    """Joints (S, 3) with either blade held where it is and the other swung to another opening.
+
+    Blades sit at yaw +- jaw / 2: moving yaw by half the jaw's change keeps one in place.
+    Where the blades' plane is seen edge-on, the silhouette hardly tells the jaw's opening
+    from the wrist's yaw, and a mask a pixel too wide between the blades (a segmenter's
+    rounded corners) is explained by swinging one blade open along the line of sight
+    while the other covers the blades seen.
+    """
+    jaws = q.new_tensor(SWING_JAW_FRACTIONS) * jaw_high
+    half_change = 0.5 * (q[2] - jaws)
+    return torch.cat([torch.stack([q[0].expand_as(jaws), q[1] + side * half_change, jaws], dim=1) for side in (1.0, -1.0)])
 
 
 def search_around(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, coarse: Targets, fine: Targets,

@@ -60,3 +60,19 @@ def test_without_the_outer_ring_it_is_not(episode, monkeypatch):
     monkeypatch.setattr(search, "_on_edge", lambda step: False)
     found, truth = searched_joints(episode, (-24.0, 0.0, 0.0))
     assert math.degrees(abs(found[0] - truth[0])) > 8
+
+
+@pytest.mark.parametrize("name", ["lnd", "mcs"])
+def test_a_blade_swing_holds_one_blade_where_it_is(name):
+    instrument = load_instrument(name)
+    jaw_high = instrument.joint_limits["jaw"][1]
+    T, q = torch.eye(4)[None], torch.tensor([0.2, -0.3, 0.6])
+    swings = search.blade_swings(q, jaw_high)
+    n = len(search.SWING_JAW_FRACTIONS)
+    assert torch.allclose(swings[:n, 2], torch.tensor(search.SWING_JAW_FRACTIONS) * jaw_high)
+    before = instrument.forward_kinematics(T, q[None]).expand(n, -1, 4, 4)
+    for kept, moved, swung in (("blade1", "blade2", swings[:n]), ("blade2", "blade1", swings[n:])):
+        after = instrument.forward_kinematics(T.expand(n, 4, 4), swung)
+        of = {b: [g for g, geom in enumerate(instrument.geoms) if geom.name.startswith(b)] for b in (kept, moved)}
+        assert torch.allclose(after[:, of[kept]], before[:, of[kept]], atol=1e-6)
+        assert not torch.allclose(after[:, of[moved]], before[:, of[moved]], atol=1e-4)
