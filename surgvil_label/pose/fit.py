@@ -52,9 +52,10 @@ BACKWARD_WINDOWS = 2
 WRIST_HIDDEN, WRIST_SEEN_AGAIN = 0.3, 0.6
 # A fit can swing one blade open along the line of sight to cover a mask's rounded corners,
 # the wrist's yaw making up for it (`search.blade_swings`); tracking keeps that basin. A
-# window whose frames are mostly explained better by a swing back, unrefined, by this
-# share of their loss, is fitted again from the swings.
-SWING_MARGIN = 0.01
+# window whose frames are mostly explained better by a swing back, unrefined, by more than
+# this share of their loss, is fitted again from the swings. Any gain at all (0) against 1 %:
+# development scissors from predicted masks 3.99 -> 3.39 deg, at 10-35 % more time.
+SWING_MARGIN = 0.0
 
 
 @dataclass
