@@ -54,7 +54,7 @@ WRIST_HIDDEN, WRIST_SEEN_AGAIN = 0.3, 0.6
 # the wrist's yaw making up for it (`search.blade_swings`); tracking keeps that basin. A
 # window whose frames are mostly explained better by a swing back, unrefined, by more than
 # this share of their loss, is fitted again from the swings. Any gain at all (0) against 1 %:
-# development scissors from predicted masks 3.99 -> 3.39 deg, at 10-35 % more time.
+# 12 development episodes from predicted masks 3.99 -> 3.39 deg, at 10-35 % more time.
 SWING_MARGIN = 0.0
 
 
