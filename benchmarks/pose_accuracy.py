@@ -1,6 +1,6 @@
 """Pose accuracy and speed of the fit on held-out synthetic episodes.
 
-    python benchmarks/pose_accuracy.py [--episodes 2] [--frames 60] [--device cpu]
+    python benchmarks/pose_accuracy.py [--episodes 2] [--frames 60] [--device cpu] [--instruments lnd,mcs]
                                        [--tools 1,2] [--masks true|predicted] [--checkpoint CKPT]
                                        [--first-seed 700000] [--set FIELD=VALUE ...]
 
@@ -45,6 +45,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=2, help="per instrument")
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--instruments", default="lnd,mcs", help="which of the two, e.g. mcs")
     parser.add_argument("--tools", default="1", help="instruments in view, e.g. 1 or 1,2")
     parser.add_argument("--masks", choices=("true", "predicted"), default="true")
     parser.add_argument("--checkpoint", type=Path, default=None, help="segmenter for --masks predicted (default: the shipped one)")
@@ -55,6 +56,8 @@ def main() -> None:
     parser.add_argument("--instances", choices=("tracked", "true"), default="tracked",
                         help="with several tools: the instances stage's split, or the generator's")
     args = parser.parse_args()
+    if not set(args.instruments.split(",")) <= {"lnd", "mcs"}:
+        parser.error(f"--instruments {args.instruments}: lnd, mcs or both")
     tables = {}
     for tools in (int(t) for t in args.tools.split(",")):
         tables[tools] = run(tools, args)
@@ -71,7 +74,7 @@ def main() -> None:
 def run(tools: int, args) -> tuple[dict, float, int]:
     errors, seconds, frames = {}, 0.0, 0
     with tempfile.TemporaryDirectory() as tmp:
-        for instrument in ("lnd", "mcs"):
+        for instrument in args.instruments.split(","):
             for k in range(args.episodes):
                 seed = args.first_seed + 100 * (instrument == "mcs") + k
                 episode = Path(tmp) / f"{instrument}-{seed}-{tools}"

@@ -27,6 +27,9 @@ HINGE_GAINS = {
 }
 ROOT_BODY = "shaft"
 TOOL_BODY = "tool"
+# Instruments whose jaws look the same turned half a turn about their bisector (the needle
+# driver's straight, mirror-image jaws): no image tells such a pose from its half-turn twin.
+HALF_TURN_SYMMETRIC = frozenset({"lnd"})
 GEOM_KINDS = {2: "sphere", 3: "capsule", 4: "ellipsoid", 5: "cylinder", 6: "box"}
 
 
@@ -74,6 +77,10 @@ class Instrument:
     tip_tool: np.ndarray
     tool_link: int
     _constants: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def half_turn_symmetric(self) -> bool:
+        return self.name in HALF_TURN_SYMMETRIC
 
     @property
     def xml_path(self) -> Path:

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-# The needle driver is symmetric under a half-turn about its jaw bisector (z_tool): no
-# image tells the two apart, so its rotation error is taken modulo that turn.
-SYMMETRIES = {"lnd": [np.eye(3), np.diag([-1.0, -1.0, 1.0])], "mcs": [np.eye(3)]}
+from surgvil_label.instruments.model import HALF_TURN_SYMMETRIC
+
+# An instrument symmetric under a half-turn about its jaw bisector (z_tool), as the needle
+# driver is: no image tells the two apart, so its rotation error is taken modulo that turn.
+HALF_TURN = np.diag([-1.0, -1.0, 1.0])
 
 
 def pose_errors(poses: dict, gt: dict) -> dict[str, np.ndarray]:
@@ -14,7 +16,8 @@ def pose_errors(poses: dict, gt: dict) -> dict[str, np.ndarray]:
     est = _arrays(poses)
     ref = _arrays(gt)
     d = est["origin"] - ref["origin"]
-    rotations = [np.einsum("nij,jk->nik", ref["R"], S) for S in SYMMETRIES.get(gt["instrument"], [np.eye(3)])]
+    symmetries = [np.eye(3), HALF_TURN] if gt["instrument"] in HALF_TURN_SYMMETRIC else [np.eye(3)]
+    rotations = [np.einsum("nij,jk->nik", ref["R"], S) for S in symmetries]
     rotation = np.min([_geodesic_deg(est["R"], R) for R in rotations], axis=0)
     accel_est, accel_ref = np.diff(est["origin"], 2, axis=0), np.diff(ref["origin"], 2, axis=0)
     return {

@@ -6,6 +6,8 @@ optical axis, so it carries over between frames whose shaft axes differ slightly
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 OPTICAL_AXIS = np.array([0.0, 0.0, 1.0])
@@ -43,3 +45,17 @@ def roll_about_shaft(angles):
     R = torch.eye(4, device=angles.device, dtype=angles.dtype).repeat(len(angles), 1, 1)
     R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1] = c, -s, s, c
     return R
+
+
+def half_turn_twins(T_camera_shaft, joints):
+    """Each pose's half-turn twin (torch tensors (N, 4, 4), (N, 3)): rolled 180 deg about the
+    shaft, pitch and yaw negated.
+
+    Its wrist links lie exactly where the pose's do, turned half a turn about the jaw's
+    bisector, so the blades swap sides: a straight jaw casts the same silhouette, a curved
+    one nearly so. A fit can settle in either, and only shading and the curve tell them apart.
+    """
+    import torch
+
+    half = roll_about_shaft(torch.full((len(joints),), math.pi, device=joints.device, dtype=joints.dtype))
+    return T_camera_shaft @ half, joints * joints.new_tensor([-1.0, -1.0, 1.0])

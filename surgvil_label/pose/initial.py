@@ -15,7 +15,7 @@ import torch
 
 from surgvil_label.instruments import Instrument
 from surgvil_label.pose.config import FitConfig
-from surgvil_label.pose.frames import shaft_frames
+from surgvil_label.pose.frames import half_turn_twins, shaft_frames
 from surgvil_label.pose.optimize import Solution, Targets, refine
 from surgvil_label.pose.search import PIXELS_PER_RENDER, climb, crop_dice, repeat_targets, view_dice
 from surgvil_label.pose.shaft import ShaftAxis
@@ -104,7 +104,21 @@ def _searched(instrument: Instrument, axis: ShaftAxis, view: FrameViews, camera:
                               config.first_iterations)
     if float(solution.iou.max()) < WELL_EXPLAINED_IOU:
         solution = _climbed(instrument, solution, coarse, targets, first)
-    return solution
+    if instrument.half_turn_symmetric:  # its twin is the same pose to every image
+        return solution
+    return _cat(solution, _twin_of_best(instrument, solution, targets, first))
+
+
+def _twin_of_best(instrument: Instrument, solution: Solution, targets: Targets, config: FitConfig) -> Solution:
+    """The best pose's half-turn twin (`frames.half_turn_twins`), refined.
+
+    The grid holds both twins, but coarse Dice cannot tell them apart and the refined
+    survivors can all sit in the wrong one (held-out scissors 700101 from a segmenter's
+    masks: loss 0.174 as the twin, 0.154 refined from the truth).
+    """
+    k = int(torch.argmin(solution.loss))
+    T, q = half_turn_twins(solution.T_camera_shaft[k : k + 1], solution.joints[k : k + 1])
+    return _refined_apart(instrument, T, instrument.clamp_joints(q), targets, config, config.first_iterations)
 
 
 def _placed_along(instrument: Instrument, axis: ShaftAxis, view: FrameViews, frame_K: np.ndarray,
