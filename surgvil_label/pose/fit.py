@@ -215,7 +215,10 @@ class _Tracker:
         # A shaft does not turn round within a window: an axis pointing the other way has
         # taken the wrong end for the wrist (one hidden by another instrument, say).
         if axis is not None and _along(axis, solution.T_camera_shaft[-1]):
-            first = fit_first_frame(self.instrument, axis, view, self.camera, self.frame_K, self.config)
+            # Without the scissors' twin (`initial._twin_of_best`): mid-shot, beside another
+            # instrument, its lower loss was more often wrong than right (4 development
+            # two-tool scissors episodes: rotation p90 50 -> 172 deg with it).
+            first = fit_first_frame(self.instrument, axis, view, self.camera, self.frame_K, self.config, twin=False)
             self.history = [(first.T_camera_shaft[0], first.joints[0])]
             again = self._refined(present)
             if self._image_loss(again) < self._image_loss(solution):

@@ -47,17 +47,20 @@ def hypotheses(instrument: Instrument, axis: ShaftAxis) -> tuple[np.ndarray, np.
 
 
 def fit_first_frame(instrument: Instrument, axis: ShaftAxis, view: FrameViews, camera: Camera, frame_K: np.ndarray,
-                    config: FitConfig) -> Solution:
+                    config: FitConfig, twin: bool = True) -> Solution:
     """The best pose of one frame over the hypotheses, refined.
 
     Where the tube's end is hidden, the search is also run from the origin placed further
     along the axis (`_placed_along`), and the pose that explains the frame better is kept.
+    `twin`: the best pose's half-turn twin is refined too (`_twin_of_best`), unless the
+    instrument looks the same either way.
     """
-    solution = _searched(instrument, axis, view, camera, frame_K, config)
+    twin = twin and not instrument.half_turn_symmetric
+    solution = _searched(instrument, axis, view, camera, frame_K, config, twin)
     if not axis.end_seen:
         placed = _placed_along(instrument, axis, view, frame_K, config)
         if not np.array_equal(placed.origin, axis.origin):
-            other = _searched(instrument, placed, view, camera, frame_K, config)
+            other = _searched(instrument, placed, view, camera, frame_K, config, twin)
             solution = _cat(solution, other)
     k = int(torch.argmin(solution.loss))
     return Solution(*(getattr(solution, f.name)[k : k + 1] for f in fields(Solution)))
@@ -84,7 +87,7 @@ def _refined_apart(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, tar
 
 
 def _searched(instrument: Instrument, axis: ShaftAxis, view: FrameViews, camera: Camera, frame_K: np.ndarray,
-              config: FitConfig) -> Solution:
+              config: FitConfig, twin: bool) -> Solution:
     T, joints = hypotheses(instrument, axis)
     T_t = torch.as_tensor(T, device=config.device, dtype=torch.float32)
     q_t = torch.as_tensor(joints, device=config.device, dtype=torch.float32)
@@ -104,9 +107,7 @@ def _searched(instrument: Instrument, axis: ShaftAxis, view: FrameViews, camera:
                               config.first_iterations)
     if float(solution.iou.max()) < WELL_EXPLAINED_IOU:
         solution = _climbed(instrument, solution, coarse, targets, first)
-    if instrument.half_turn_symmetric:  # its twin is the same pose to every image
-        return solution
-    return _cat(solution, _twin_of_best(instrument, solution, targets, first))
+    return _cat(solution, _twin_of_best(instrument, solution, targets, first)) if twin else solution
 
 
 def _twin_of_best(instrument: Instrument, solution: Solution, targets: Targets, config: FitConfig) -> Solution:

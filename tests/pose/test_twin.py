@@ -1,4 +1,4 @@
-"""The scissors' half-turn twin: the first frame's search tries it, and keeps the one that explains the frame."""
+"""The scissors' half-turn twin: a shot's first frame's search tries it, and keeps the one that explains the frame."""
 
 import json
 
@@ -46,7 +46,7 @@ def episode(synth_episode, tmp_path_factory):
     return folder, masks
 
 
-def first_frame_rotation_error(episode) -> float:
+def first_frame_rotation_error(episode, twin: bool = True) -> float:
     folder, masks = episode
     gt = json.loads((folder / "gt.json").read_text())
     instrument, camera = load_instrument("mcs"), load_camera(folder / "camera.json")
@@ -56,7 +56,7 @@ def first_frame_rotation_error(episode) -> float:
                       edge_px=config.mask_edge_px)
     axis = shaft_axis_from_mask(tool, camera.K, edge_px=config.mask_edge_px)
     solution = initial.fit_first_frame(instrument, axis, view, camera, frame_intrinsics(camera, config.frame_downscale),
-                                       config)
+                                       config, twin=twin)
     frames = frame_fits(instrument, camera, [view], [view], solution, config)
     errors = pose_errors({"instrument": "mcs", "frames": [f.to_json() for f in frames]}, {**gt, "frames": gt["frames"][:1]})
     return float(errors["rotation_deg"][0])
@@ -68,6 +68,5 @@ def test_the_first_frame_of_a_twin_prone_episode_is_found(episode):
 
 
 @pytest.mark.slow
-def test_without_its_twin_it_is_not(episode, monkeypatch):
-    monkeypatch.setattr(initial, "half_turn_twins", lambda T, q: (T, q))
-    assert first_frame_rotation_error(episode) > 150
+def test_without_its_twin_it_is_not(episode):
+    assert first_frame_rotation_error(episode, twin=False) > 150
