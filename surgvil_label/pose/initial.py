@@ -2,7 +2,8 @@
 
 The shaft axis comes in closed form from the mask (`shaft.py`); roll, pitch, yaw and the
 jaw cannot be read off it, and its tilt towards the camera only poorly, so a grid of them
-is scored by Dice in one batched render, and the best few are refined with the full loss.
+is scored by Dice in one batched render, and the best few are refined with the full loss;
+at a shot's first frame, so is the best one's half-turn twin (`frames.half_turn_twins`).
 """
 
 from __future__ import annotations
