@@ -4,6 +4,8 @@ The shaft axis comes in closed form from the mask (`shaft.py`); roll, pitch, yaw
 jaw cannot be read off it, and its tilt towards the camera only poorly, so a grid of them
 is scored by Dice in one batched render, and the best few are refined with the full loss;
 at a shot's first frame, so is the best one's half-turn twin (`frames.half_turn_twins`).
+Where the whole frame puts the shaft's end elsewhere along the axis, the search runs from
+there too.
 """
 
 from __future__ import annotations
@@ -31,8 +33,12 @@ JAW_FRACTIONS = (0.05, 0.3, 0.6)
 TILTS = np.radians([-20.0, -10.0, 0.0, 10.0, 20.0])
 WELL_EXPLAINED_IOU = 0.9
 # Where another instrument hides the tube's end, the axis's origin is only the nearest the
-# shaft origin can be: positions up to 40 mm further along are scored too.
-SHIFTS = np.arange(0.0, 0.0401, 0.004)
+# shaft origin can be: positions up to 40 mm further along are scored too. Where the end is
+# seen, the narrowing can still come late, the wrist's links keeping the mask as wide a
+# little past it (development scissors 600103, frame 0: 10 mm, from true masks too), so
+# positions up to 20 mm back are scored. The axis's own place comes first: it wins ties.
+SHIFTS_AHEAD = np.arange(0.0, 0.0401, 0.004)
+SHIFTS_BACK = -np.arange(0.0, 0.0201, 0.004)
 
 
 def hypotheses(instrument: Instrument, axis: ShaftAxis) -> tuple[np.ndarray, np.ndarray]:
@@ -51,18 +57,17 @@ def fit_first_frame(instrument: Instrument, axis: ShaftAxis, view: FrameViews, c
                     config: FitConfig, twin: bool = True) -> Solution:
     """The best pose of one frame over the hypotheses, refined.
 
-    Where the tube's end is hidden, the search is also run from the origin placed further
-    along the axis (`_placed_along`), and the pose that explains the frame better is kept.
+    The search is also run from the origin placed along the axis where the whole frame is
+    best explained (`_placed_along`): back from the tube's end seen, or on past it where
+    another instrument hides it; the pose that explains the frame better is kept.
     `twin`: the best pose's half-turn twin is refined too (`_twin_of_best`), unless the
     instrument looks the same either way.
     """
     twin = twin and not instrument.half_turn_symmetric
     solution = _searched(instrument, axis, view, camera, frame_K, config, twin)
-    if not axis.end_seen:
-        placed = _placed_along(instrument, axis, view, frame_K, config)
-        if not np.array_equal(placed.origin, axis.origin):
-            other = _searched(instrument, placed, view, camera, frame_K, config, twin)
-            solution = _cat(solution, other)
+    placed = _placed_along(instrument, axis, view, frame_K, config)
+    if not np.array_equal(placed.origin, axis.origin):
+        solution = _cat(solution, _searched(instrument, placed, view, camera, frame_K, config, twin))
     k = int(torch.argmin(solution.loss))
     return Solution(*(getattr(solution, f.name)[k : k + 1] for f in fields(Solution)))
 
@@ -127,11 +132,13 @@ def _placed_along(instrument: Instrument, axis: ShaftAxis, view: FrameViews, fra
                   config: FitConfig) -> ShaftAxis:
     """The axis with its origin moved along it to where the whole-frame view is best explained.
 
-    Each position is scored by the best Dice over rolls and jaws (wrist straight). Where
-    the other instrument hides every position alike, the nearest is kept.
+    Each position (`SHIFTS_BACK`, or `SHIFTS_AHEAD` where the end is hidden) is scored by
+    the best Dice over rolls and jaws (wrist straight). Where the other instrument hides
+    every position alike, the axis's own is kept.
     """
+    shifts = SHIFTS_BACK if axis.end_seen else SHIFTS_AHEAD
     jaws = np.array(JAW_FRACTIONS) * instrument.joint_limits["jaw"][1]
-    grid = list(itertools.product(SHIFTS, ROLLS, jaws))
+    grid = list(itertools.product(shifts, ROLLS, jaws))
     origins = np.array([axis.origin + shift * axis.direction for shift, _, _ in grid])
     T = shaft_frames(origins, np.tile(axis.direction, (len(grid), 1)), np.array([g[1] for g in grid]))
     q = np.array([(0.0, 0.0, jaw) for _, _, jaw in grid])
@@ -141,8 +148,8 @@ def _placed_along(instrument: Instrument, axis: ShaftAxis, view: FrameViews, fra
 
     scores = view_dice(instrument, tensor(T), tensor(q), tensor(frame_K), tensor(view.frame_mask),
                        tensor(view.frame_weight), config)
-    best = scores.reshape(len(SHIFTS), -1).min(dim=1).values
-    shift = SHIFTS[int(torch.argmin(best))]
+    best = scores.reshape(len(shifts), -1).min(dim=1).values
+    shift = shifts[int(torch.argmin(best))]
     return replace(axis, origin=axis.origin + shift * axis.direction)
 
 

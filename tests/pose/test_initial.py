@@ -1,4 +1,4 @@
-"""The first frame's search, from an axis whose tilt was read wrong (as a segmenter's mask leaves it)."""
+"""The first frame's search, from an axis whose tilt or place along it was read wrong."""
 
 import json
 
@@ -101,3 +101,44 @@ def test_hypotheses_refined_in_batches_come_out_as_refined_in_one(episode, monke
     whole = refine(instrument, T, joints, repeat_targets(targets, len(T)), config, 6)
     torch.testing.assert_close(apart.T_camera_shaft, whole.T_camera_shaft, rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(apart.loss, whole.loss, rtol=1e-5, atol=1e-6)
+
+
+# Development scissors whose wrist, in the first frame, keeps the mask at the tube's width
+# past its end: the narrowing, and the axis's origin with it, comes 10 mm too far on.
+LATE_END_SEED = 600103
+
+
+@pytest.fixture(scope="module")
+def late_end(synth_episode):
+    folder = synth_episode(instrument="mcs", frames=60, width=960, height=540, seed=LATE_END_SEED, border_occlusion=None)
+    gt = json.loads((folder / "gt.json").read_text())
+    instrument, camera, config = load_instrument("mcs"), load_camera(folder / "camera.json"), FitConfig()
+    tool = cv2.imread(str(folder / "masks" / "000000.png"), cv2.IMREAD_GRAYSCALE) == 1
+    view = FrameViews(0, next(read_frames(folder / "video.mp4")), tool, config.frame_downscale)
+    return gt, instrument, camera, config, view, shaft_axis_from_mask(tool, camera.K)
+
+
+@pytest.mark.slow
+def test_a_tube_end_found_too_far_on_is_placed_back_along_the_axis(late_end):
+    gt, instrument, camera, config, view, axis = late_end
+    T = np.array(gt["frames"][0]["T_camera_shaft"])
+    assert axis.end_seen and (axis.origin - T[:3, 3]) @ T[:3, 2] > 0.008
+    placed = initial._placed_along(instrument, axis, view, frame_intrinsics(camera, config.frame_downscale), config)
+    assert abs((placed.origin - T[:3, 3]) @ T[:3, 2]) < 0.004
+    np.testing.assert_allclose(placed.direction, axis.direction)
+
+
+def late_end_rotation_error(late_end) -> float:
+    gt, instrument, camera, config, view, axis = late_end
+    solution = initial.fit_first_frame(instrument, axis, view, camera, frame_intrinsics(camera, config.frame_downscale),
+                                       config)
+    frames = frame_fits(instrument, camera, [view], [view], solution, config)
+    errors = pose_errors({"instrument": "mcs", "frames": [f.to_json() for f in frames]}, {**gt, "frames": gt["frames"][:1]})
+    return float(errors["rotation_deg"][0])
+
+
+@pytest.mark.slow
+def test_the_first_frame_is_found_from_the_place_further_back(late_end, monkeypatch):
+    assert late_end_rotation_error(late_end) < 12
+    monkeypatch.setattr(initial, "SHIFTS_BACK", np.zeros(1))
+    assert late_end_rotation_error(late_end) > 20
