@@ -15,3 +15,17 @@ def past_line_across_shaft():
         return (xs - start[0]) * distal[0] + (ys - start[1]) * distal[1]
 
     return past
+
+
+@pytest.fixture
+def frame_errors():
+    """f(instrument, camera, view, solution, config, gt) -> pose errors of one frame's solution against its gt.json frame."""
+    from surgvil_label.pose.accuracy import pose_errors
+    from surgvil_label.pose.quality import frame_fits
+
+    def errors(instrument, camera, view, solution, config, gt) -> dict:
+        frames = frame_fits(instrument, camera, [view], [view], solution, config)
+        truth = {**gt, "frames": gt["frames"][view.index : view.index + 1]}
+        return pose_errors({"instrument": instrument.name, "frames": [f.to_json() for f in frames]}, truth)
+
+    return errors

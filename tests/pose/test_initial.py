@@ -8,10 +8,8 @@ import pytest
 
 from surgvil_label.instruments import load_instrument
 from surgvil_label.pose import initial
-from surgvil_label.pose.accuracy import pose_errors
 from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.episode import load_camera
-from surgvil_label.pose.quality import frame_fits
 from surgvil_label.pose.shaft import ShaftAxis, shaft_axis_from_mask
 from surgvil_label.pose.targets import FrameViews, frame_intrinsics
 from surgvil_label.video import read_frames
@@ -24,7 +22,7 @@ def episode(synth_episode):
     return synth_episode(instrument="lnd", frames=1, width=960, height=540, seed=9)
 
 
-def first_frame_errors(episode) -> dict:
+def first_frame_errors(episode, frame_errors) -> dict:
     """Errors of the first frame's search given the mask's shaft axis tilted 15 deg off."""
     gt = json.loads((episode / "gt.json").read_text())
     instrument, camera, config = load_instrument("lnd"), load_camera(episode / "camera.json"), FitConfig()
@@ -33,21 +31,20 @@ def first_frame_errors(episode) -> dict:
     axis = shaft_axis_from_mask(tool, camera.K).tilted(TILT_ERROR)
     solution = initial.fit_first_frame(instrument, axis, view, camera, frame_intrinsics(camera, config.frame_downscale),
                                        config)
-    frames = frame_fits(instrument, camera, [view], [view], solution, config)
-    return pose_errors({"instrument": "lnd", "frames": [f.to_json() for f in frames]}, {**gt, "frames": gt["frames"][:1]})
+    return frame_errors(instrument, camera, view, solution, config, gt)
 
 
 @pytest.mark.slow
-def test_a_first_frame_read_with_the_wrong_tilt_is_found(episode):
-    errors = first_frame_errors(episode)
+def test_a_first_frame_read_with_the_wrong_tilt_is_found(episode, frame_errors):
+    errors = first_frame_errors(episode, frame_errors)
     assert errors["rotation_deg"][0] < 8
     assert errors["tip_m"][0] < 0.004
 
 
 @pytest.mark.slow
-def test_without_the_tilted_hypotheses_it_is_not(episode, monkeypatch):
+def test_without_the_tilted_hypotheses_it_is_not(episode, frame_errors, monkeypatch):
     monkeypatch.setattr(initial, "TILTS", np.zeros(1))
-    assert first_frame_errors(episode)["rotation_deg"][0] > 8
+    assert first_frame_errors(episode, frame_errors)["rotation_deg"][0] > 8
 
 
 def test_the_hypotheses_tilt_the_axis_about_its_origin():
@@ -128,17 +125,15 @@ def test_a_tube_end_found_too_far_on_is_placed_back_along_the_axis(late_end):
     np.testing.assert_allclose(placed.direction, axis.direction)
 
 
-def late_end_rotation_error(late_end) -> float:
+def late_end_rotation_error(late_end, frame_errors) -> float:
     gt, instrument, camera, config, view, axis = late_end
     solution = initial.fit_first_frame(instrument, axis, view, camera, frame_intrinsics(camera, config.frame_downscale),
                                        config)
-    frames = frame_fits(instrument, camera, [view], [view], solution, config)
-    errors = pose_errors({"instrument": "mcs", "frames": [f.to_json() for f in frames]}, {**gt, "frames": gt["frames"][:1]})
-    return float(errors["rotation_deg"][0])
+    return float(frame_errors(instrument, camera, view, solution, config, gt)["rotation_deg"][0])
 
 
 @pytest.mark.slow
-def test_the_first_frame_is_found_from_the_place_further_back(late_end, monkeypatch):
-    assert late_end_rotation_error(late_end) < 12
+def test_the_first_frame_is_found_from_the_place_further_back(late_end, frame_errors, monkeypatch):
+    assert late_end_rotation_error(late_end, frame_errors) < 12
     monkeypatch.setattr(initial, "SHIFTS_BACK", np.zeros(1))
-    assert late_end_rotation_error(late_end) > 20
+    assert late_end_rotation_error(late_end, frame_errors) > 20

@@ -10,11 +10,9 @@ import torch
 from surgvil_label.instruments import load_instrument
 from surgvil_label.labels import TOOL_VALUES, segmenter_note
 from surgvil_label.pose import initial
-from surgvil_label.pose.accuracy import pose_errors
 from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.episode import load_camera
 from surgvil_label.pose.frames import half_turn_twins
-from surgvil_label.pose.quality import frame_fits
 from surgvil_label.pose.shaft import shaft_axis_from_mask
 from surgvil_label.pose.targets import FrameViews, frame_intrinsics
 from surgvil_label.segment.infer import segment_video
@@ -46,7 +44,7 @@ def episode(synth_episode, tmp_path_factory):
     return folder, masks
 
 
-def first_frame_rotation_error(episode, twin: bool = True) -> float:
+def first_frame_rotation_error(episode, frame_errors, twin: bool = True) -> float:
     folder, masks = episode
     gt = json.loads((folder / "gt.json").read_text())
     instrument, camera = load_instrument("mcs"), load_camera(folder / "camera.json")
@@ -57,16 +55,14 @@ def first_frame_rotation_error(episode, twin: bool = True) -> float:
     axis = shaft_axis_from_mask(tool, camera.K, edge_px=config.mask_edge_px)
     solution = initial.fit_first_frame(instrument, axis, view, camera, frame_intrinsics(camera, config.frame_downscale),
                                        config, twin=twin)
-    frames = frame_fits(instrument, camera, [view], [view], solution, config)
-    errors = pose_errors({"instrument": "mcs", "frames": [f.to_json() for f in frames]}, {**gt, "frames": gt["frames"][:1]})
-    return float(errors["rotation_deg"][0])
+    return float(frame_errors(instrument, camera, view, solution, config, gt)["rotation_deg"][0])
 
 
 @pytest.mark.slow
-def test_the_first_frame_of_a_twin_prone_episode_is_found(episode):
-    assert first_frame_rotation_error(episode) < 15
+def test_the_first_frame_of_a_twin_prone_episode_is_found(episode, frame_errors):
+    assert first_frame_rotation_error(episode, frame_errors) < 15
 
 
 @pytest.mark.slow
-def test_without_its_twin_it_is_not(episode):
-    assert first_frame_rotation_error(episode, twin=False) > 150
+def test_without_its_twin_it_is_not(episode, frame_errors):
+    assert first_frame_rotation_error(episode, frame_errors, twin=False) > 150
