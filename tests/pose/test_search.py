@@ -76,3 +76,20 @@ def test_a_blade_swing_holds_one_blade_where_it_is(name):
         of = {b: [g for g, geom in enumerate(instrument.geoms) if geom.name.startswith(b)] for b in (kept, moved)}
         assert torch.allclose(after[:, of[kept]], before[:, of[kept]], atol=1e-6)
         assert not torch.allclose(after[:, of[moved]], before[:, of[moved]], atol=1e-4)
+
+
+def test_each_configuration_is_scored_on_its_own(episode):
+    """frame_loss scores alternatives: with the fit's temporal term on, none pays for its neighbours in the list."""
+    gt = json.loads((episode / "gt.json").read_text())["frames"][0]
+    instrument, camera, config = load_instrument("mcs"), load_camera(episode / "camera.json"), FitConfig()
+    assert config.temporal_weight > 0
+    view = FrameViews(0, next(iter(read_frames(episode / "video.mp4"))),
+                      cv2.imread(str(episode / "masks" / "000000.png"), cv2.IMREAD_GRAYSCALE) == 1, config.frame_downscale)
+    T = torch.tensor(gt["T_camera_shaft"], dtype=torch.float32).expand(4, 4, 4)
+    q = torch.tensor([gt["joints"][k] for k in ("pitch", "yaw", "jaw")]) + torch.tensor(
+        [[0.0, 0.0, 0.0], [0.0, 0.4, 0.0], [0.0, -0.4, 0.3], [0.3, 0.0, 0.0]])
+    targets = build_targets([view], instrument.tool_pose(T[:1], q[:1]).numpy(), camera,
+                            frame_intrinsics(camera, config.frame_downscale), config.crop_size, "cpu")
+    together = search.frame_loss(instrument, T, q, targets, config)
+    alone = torch.cat([search.frame_loss(instrument, T[k : k + 1], q[k : k + 1], targets, config) for k in range(4)])
+    torch.testing.assert_close(together, alone, rtol=1e-4, atol=1e-5)
