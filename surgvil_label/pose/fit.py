@@ -28,7 +28,7 @@ from surgvil_label.pose.frames import roll_of, shaft_frames
 from surgvil_label.pose.initial import fit_first_frame
 from surgvil_label.pose.optimize import Solution, refine
 from surgvil_label.pose.quality import FrameFit, frame_fits, held_absent
-from surgvil_label.pose.search import blade_swings, frame_loss, search_around
+from surgvil_label.pose.search import blade_swings, frame_loss, image_loss, search_around
 from surgvil_label.pose.shaft import ShaftAxis, shaft_axis_from_mask
 from surgvil_label.pose.targets import FrameViews, build_targets, frame_intrinsics
 from surgvil_label.video import Camera
@@ -179,7 +179,7 @@ class _Tracker:
         self.history = _reversed_history(after)
         for views, present, forward in reversed(self.recent):
             kept = _reversed(self._refined(present[::-1]))
-            if self._image_loss(kept) < self._image_loss(forward):
+            if self._explains_better(present, kept, forward):
                 self.reference_loss = min(self.reference_loss, self._image_loss(kept))
                 revised += frame_fits(self.instrument, self.camera, views, present, kept, self.config)
             else:
@@ -221,7 +221,7 @@ class _Tracker:
             first = fit_first_frame(self.instrument, axis, view, self.camera, self.frame_K, self.config, twin=False)
             self.history = [(first.T_camera_shaft[0], first.joints[0])]
             again = self._refined(present)
-            if self._image_loss(again) < self._image_loss(solution):
+            if self._explains_better(present, again, solution):
                 self.reference_loss = min(self.reference_loss, self._image_loss(again))
                 return again
         self.history = tracked
@@ -235,7 +235,7 @@ class _Tracker:
         if starts is None:
             return solution
         again = self._refined_from(present, solution.T_camera_shaft, starts)
-        if self._image_loss(again) < self._image_loss(solution):
+        if self._explains_better(present, again, solution):
             self.reference_loss = min(self.reference_loss, self._image_loss(again))
             return again
         return solution
@@ -256,6 +256,25 @@ class _Tracker:
             ratios.append(float(loss[best] / loss[0]))
             starts.append(joints[best] if ratios[-1] < 1 - SWING_MARGIN else q[k])
         return torch.stack(starts) if np.median(ratios) < 1 - SWING_MARGIN else None
+
+    def _explains_better(self, present: list[FrameViews], candidate: Solution, incumbent: Solution) -> bool:
+        """Whether `candidate` explains the window's frames better than `incumbent`: the median over
+        the frames of each one's loss (no temporal term) summed over both solutions' wrist crops.
+
+        Each solution's own loss is taken in a crop placed around its own wrist, and a crop
+        turned with a wrong wrist can leave out the pixels that tell against it (two-tool
+        development 600101, frame 36: the truth scores 0.058 in the fit's crop and 0.070 in
+        its own, the fit 0.070 in its own and 0.079 in the truth's).
+        """
+        solutions = (candidate, incumbent)
+        totals = [0.0, 0.0]
+        for around in solutions:
+            tool = self.instrument.tool_pose(around.T_camera_shaft, around.joints).cpu().numpy()
+            targets = build_targets(present, tool, self.camera, self.frame_K, self.config.crop_size, self.config.device)
+            for k, scored in enumerate(solutions):
+                totals[k] = totals[k] + image_loss(self.instrument, scored.T_camera_shaft, scored.joints, targets,
+                                                   self.config)
+        return float(totals[0].median()) < float(totals[1].median())
 
     def _image_loss(self, solution: Solution) -> float:
         """Median over the window of the loss without its temporal term."""

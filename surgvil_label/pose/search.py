@@ -145,11 +145,16 @@ def frame_loss(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, targets
     The configurations are alternatives, not a sequence: with the temporal term on, each
     from the third on would pay for how far it lies from the two listed before it.
     """
+    return image_loss(instrument, T, q, repeat_targets(targets, len(T)), config)
+
+
+def image_loss(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, targets: Targets, config: FitConfig) -> torch.Tensor:
+    """(B,) the fit's loss without the temporal term for configurations (B, ...) of B frames' targets."""
     from surgvil_label.pose.optimize import loss_terms
 
     alone = replace(config, temporal_weight=0.0)
     with torch.no_grad():
-        return loss_terms(instrument, T, q, repeat_targets(targets, len(T)), alone, None)["loss"]
+        return loss_terms(instrument, T, q, targets, alone, None)["loss"]
 
 
 def repeat_targets(targets: Targets, n: int) -> Targets:

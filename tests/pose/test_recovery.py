@@ -85,3 +85,28 @@ def test_an_axis_pointing_back_along_the_shaft_is_not_taken_for_it():
     tilt = np.arctan2(0.6, 0.8) + np.radians(40.0)
     turned = np.array([np.sin(tilt), 0.0, np.cos(tilt)])
     assert not fit._along(ShaftAxis(np.zeros(3), turned, 0.0), T)  # 40 deg off: not this shaft's axis
+
+
+def test_a_candidate_is_judged_by_the_images_around_both_wrists(episode):
+    """Whether a window is fitted better again is read off the frames, scored in the crops
+    around both solutions' wrists, not off the losses each recorded in a crop of its own."""
+    gt = json.loads((episode / "gt.json").read_text())
+    instrument, camera, config = load_instrument("mcs"), load_camera(episode / "camera.json"), FitConfig()
+    masks = [cv2.imread(str(episode / "masks" / f"{i:06d}.png"), cv2.IMREAD_GRAYSCALE) == 1 for i in range(FRAMES)]
+    views = [FrameViews(i, rgb, mask, config.frame_downscale)
+             for i, (rgb, mask) in enumerate(zip(read_frames(episode / "video.mp4"), masks))]
+    T = torch.tensor([f["T_camera_shaft"] for f in gt["frames"][:FRAMES]], dtype=torch.float32)
+    q = torch.tensor([[f["joints"][k] for k in ("pitch", "yaw", "jaw")] for f in gt["frames"][:FRAMES]],
+                     dtype=torch.float32)
+
+    def solution(T, recorded_loss: float) -> fit.Solution:
+        loss = torch.full((FRAMES,), recorded_loss)
+        return fit.Solution(T, q, loss, loss, 1 - loss, 1 - loss, torch.ones(FRAMES), torch.ones(FRAMES))
+
+    tracker = fit._Tracker(instrument, camera, config)
+    truth = solution(T, recorded_loss=0.9)  # the losses they recorded say the opposite of the frames
+    rolled = solution(T @ roll_about_shaft(torch.full((FRAMES,), math.pi / 2)), recorded_loss=0.0)
+    assert tracker._image_loss(rolled) < tracker._image_loss(truth)
+    assert tracker._explains_better(views, truth, rolled)
+    assert not tracker._explains_better(views, rolled, truth)
+    assert not tracker._explains_better(views, truth, truth)
