@@ -28,7 +28,7 @@ from surgvil_label.pose.frames import roll_of, shaft_frames
 from surgvil_label.pose.initial import fit_first_frame
 from surgvil_label.pose.optimize import Solution, refine
 from surgvil_label.pose.quality import FrameFit, frame_fits, held_absent
-from surgvil_label.pose.search import blade_swings, frame_loss, image_loss, search_around
+from surgvil_label.pose.search import blade_swings, frame_loss, losses_in_every_crop, search_around
 from surgvil_label.pose.shaft import ShaftAxis, shaft_axis_from_mask
 from surgvil_label.pose.targets import FrameViews, build_targets, frame_intrinsics
 from surgvil_label.video import Camera
@@ -258,23 +258,11 @@ class _Tracker:
         return torch.stack(starts) if np.median(ratios) < 1 - SWING_MARGIN else None
 
     def _explains_better(self, present: list[FrameViews], candidate: Solution, incumbent: Solution) -> bool:
-        """Whether `candidate` explains the window's frames better than `incumbent`: the median over
-        the frames of each one's loss (no temporal term) summed over both solutions' wrist crops.
-
-        Each solution's own loss is taken in a crop placed around its own wrist, and a crop
-        turned with a wrong wrist can leave out the pixels that tell against it (two-tool
-        development 600101, frame 36: the truth scores 0.058 in the fit's crop and 0.070 in
-        its own, the fit 0.070 in its own and 0.079 in the truth's).
-        """
-        solutions = (candidate, incumbent)
-        totals = [0.0, 0.0]
-        for around in solutions:
-            tool = self.instrument.tool_pose(around.T_camera_shaft, around.joints).cpu().numpy()
-            targets = build_targets(present, tool, self.camera, self.frame_K, self.config.crop_size, self.config.device)
-            for k, scored in enumerate(solutions):
-                totals[k] = totals[k] + image_loss(self.instrument, scored.T_camera_shaft, scored.joints, targets,
-                                                   self.config)
-        return float(totals[0].median()) < float(totals[1].median())
+        """Whether `candidate` explains the window's frames better than `incumbent`: the lower median
+        over the frames of the loss in both solutions' wrist crops (`search.losses_in_every_crop`)."""
+        mine, theirs = losses_in_every_crop(self.instrument, present, (candidate, incumbent), self.camera,
+                                            self.frame_K, self.config)
+        return float(mine.median()) < float(theirs.median())
 
     def _image_loss(self, solution: Solution) -> float:
         """Median over the window of the loss without its temporal term."""

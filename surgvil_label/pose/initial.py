@@ -20,7 +20,7 @@ from surgvil_label.instruments import Instrument
 from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.frames import half_turn_twins, shaft_frames
 from surgvil_label.pose.optimize import Solution, Targets, refine
-from surgvil_label.pose.search import PIXELS_PER_RENDER, climb, crop_dice, repeat_targets, view_dice
+from surgvil_label.pose.search import PIXELS_PER_RENDER, climb, crop_dice, losses_in_every_crop, repeat_targets, view_dice
 from surgvil_label.pose.shaft import ShaftAxis
 from surgvil_label.pose.targets import FrameViews, build_targets
 from surgvil_label.video import Camera
@@ -64,10 +64,17 @@ def fit_first_frame(instrument: Instrument, axis: ShaftAxis, view: FrameViews, c
     instrument looks the same either way.
     """
     twin = twin and not instrument.half_turn_symmetric
-    solution = _searched(instrument, axis, view, camera, frame_K, config, twin)
+    solution = _best(_searched(instrument, axis, view, camera, frame_K, config, twin))
     placed = _placed_along(instrument, axis, view, frame_K, config)
     if not np.array_equal(placed.origin, axis.origin):
-        solution = _cat(solution, _searched(instrument, placed, view, camera, frame_K, config, twin))
+        # Each search's crop is placed around its own axis: the two are compared in the same crops.
+        other = _best(_searched(instrument, placed, view, camera, frame_K, config, twin))
+        mine, theirs = losses_in_every_crop(instrument, [view], (solution, other), camera, frame_K, config)
+        solution = other if float(theirs[0]) < float(mine[0]) else solution
+    return solution
+
+
+def _best(solution: Solution) -> Solution:
     k = int(torch.argmin(solution.loss))
     return Solution(*(getattr(solution, f.name)[k : k + 1] for f in fields(Solution)))
 

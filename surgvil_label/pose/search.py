@@ -16,7 +16,9 @@ import torch
 
 from surgvil_label.instruments import Instrument
 from surgvil_label.pose.config import FitConfig
-from surgvil_label.pose.optimize import Targets
+from surgvil_label.pose.optimize import Solution, Targets
+from surgvil_label.pose.targets import FrameViews, build_targets
+from surgvil_label.video import Camera
 
 # Pixels per render call where many configurations are scored or refined apart. Larger
 # calls outgrow the CPU's caches: at 64k pixels the first frame's 9000 hypotheses (32x32
@@ -155,6 +157,25 @@ def image_loss(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, targets
     alone = replace(config, temporal_weight=0.0)
     with torch.no_grad():
         return loss_terms(instrument, T, q, targets, alone, None)["loss"]
+
+
+def losses_in_every_crop(instrument: Instrument, views: list[FrameViews], solutions: tuple[Solution, ...], camera: Camera,
+                         frame_K: np.ndarray, config: FitConfig) -> list[torch.Tensor]:
+    """Each solution's (B,) loss for B frames' `views` (no temporal term), summed over the wrist
+    crops placed around every one of the solutions.
+
+    A solution's own loss is taken in a crop placed around its own wrist, and a crop turned
+    with a wrong wrist can leave out the pixels that tell against it (two-tool development
+    600101, frame 36: the truth scores 0.058 in the fit's crop and 0.070 in its own, the
+    fit 0.070 in its own and 0.079 in the truth's): solutions are compared in the same crops.
+    """
+    totals = [torch.zeros(len(views), device=config.device)] * len(solutions)
+    for around in solutions:
+        tool = instrument.tool_pose(around.T_camera_shaft, around.joints).cpu().numpy()
+        targets = build_targets(views, tool, camera, frame_K, config.crop_size, config.device)
+        totals = [total + image_loss(instrument, s.T_camera_shaft, s.joints, targets, config)
+                  for total, s in zip(totals, solutions)]
+    return totals
 
 
 def repeat_targets(targets: Targets, n: int) -> Targets:
