@@ -16,7 +16,7 @@ import torch
 
 from surgvil_label.instruments import Instrument
 from surgvil_label.pose.config import FitConfig
-from surgvil_label.pose.optimize import Solution, Targets
+from surgvil_label.pose.optimize import Solution, Targets, loss_terms
 from surgvil_label.pose.targets import FrameViews, build_targets
 from surgvil_label.video import Camera
 
@@ -152,8 +152,6 @@ def frame_loss(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, targets
 
 def image_loss(instrument: Instrument, T: torch.Tensor, q: torch.Tensor, targets: Targets, config: FitConfig) -> torch.Tensor:
     """(B,) the fit's loss without the temporal term for configurations (B, ...) of B frames' targets."""
-    from surgvil_label.pose.optimize import loss_terms
-
     alone = replace(config, temporal_weight=0.0)
     with torch.no_grad():
         return loss_terms(instrument, T, q, targets, alone, None)["loss"]
