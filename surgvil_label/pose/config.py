@@ -17,6 +17,12 @@ class FitConfig:
     ssim_weight: float = 0.5
     dice_weight: float = 1.0
     temporal_weight: float = 0.05
+    # A frame whose rendered wrist the image shows less of than this share (another
+    # instrument in front, the frame's edge) keeps its starting joints through refinement:
+    # there the loss hardly changes with them, and Adam, whose steps do not shrink with the
+    # gradient, walks them a step a time into poses the image never showed (two-tool
+    # 600103, frames 33-39: the jaw 20 -> 10 deg and a blade tip's last pixels lost).
+    wrist_frozen_below: float = 0.1
     window: int = 8  # frames optimised together, coupled by the temporal term
     iterations: int = 64  # Adam steps per window
     first_iterations: int = 60  # for the hypotheses kept on the first frame
@@ -64,6 +70,8 @@ class FitConfig:
                 raise ValueError(f"FitConfig.{name} must be a finite weight >= 0, got {getattr(self, name)}")
         if self.mask_edge_px is not None and not -1.0 <= self.mask_edge_px <= 1.0:
             raise ValueError(f"FitConfig.mask_edge_px must be within [-1, 1] pixels, got {self.mask_edge_px}")
+        if not 0.0 <= self.wrist_frozen_below <= 1.0:
+            raise ValueError(f"FitConfig.wrist_frozen_below must be a share within [0, 1], got {self.wrist_frozen_below}")
         if not self.band_px > 0:
             raise ValueError(f"FitConfig.band_px must be > 0 pixels, got {self.band_px}")
         if self.softness <= 0:

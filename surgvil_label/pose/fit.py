@@ -56,6 +56,11 @@ WRIST_HIDDEN, WRIST_SEEN_AGAIN = 0.3, 0.6
 # this share of their loss, is fitted again from the swings. Any gain at all (0) against 1 %:
 # 12 development episodes from predicted masks 3.99 -> 3.39 deg, at 10-35 % more time.
 SWING_MARGIN = 0.0
+# A swing whose loss another opening of the same side matches to this share swings its
+# blade where nothing is seen (behind another instrument, out of the crop): its gain is only
+# the blade taken out of view, and it is not counted. Two-tool 600103, frames 28-31: openings
+# of 36, 52 and 64 deg within 5e-5 of each other, 0.2 % below the fitted 23 deg (truth 21).
+SWING_TIE = 1e-4
 
 
 @dataclass
@@ -153,7 +158,9 @@ class _Tracker:
             solution = self._refined(present)
             searched_afresh = False
             drifted = self._drifted(solution)  # (which also keeps the shot's best loss)
-            if drifted or self._wrist_seen_again(solution):
+            # A window whose wrist is hidden gives a fresh search nothing to go by: it waits
+            # for the wrist to be seen again.
+            if (drifted and not self._wrist_hidden(solution)) or self._wrist_seen_again(solution):
                 tracked, solution = solution, self._recovered(present, solution, drifted)
                 searched_afresh = solution is not tracked
             if not searched_afresh:
@@ -201,6 +208,9 @@ class _Tracker:
         if self.reference_loss is None or loss < self.reference_loss:
             self.reference_loss = loss
         return loss > DRIFT_RATIO * self.reference_loss
+
+    def _wrist_hidden(self, solution: Solution) -> bool:
+        return float(solution.wrist_seen.median()) < WRIST_HIDDEN
 
     def _wrist_seen_again(self, solution: Solution) -> bool:
         return self.wrist_seen < WRIST_HIDDEN and float(solution.wrist_seen.median()) >= WRIST_SEEN_AGAIN
@@ -252,8 +262,11 @@ class _Tracker:
                                     self.config.device)
             joints = self.instrument.clamp_joints(torch.cat([q[k : k + 1], blade_swings(q[k], jaw_high)]))
             loss = frame_loss(self.instrument, T[k].expand(len(joints), 4, 4), joints, targets, self.config)
-            best = int(torch.argmin(loss[1:])) + 1
-            ratios.append(float(loss[best] / loss[0]))
+            swings = loss[1:]
+            if view.hidden is not None and view.hidden.any():  # another instrument may hide a blade
+                swings = _seen(swings)
+            best = int(torch.argmin(swings)) + 1
+            ratios.append(float(swings[best - 1] / loss[0]))
             starts.append(joints[best] if ratios[-1] < 1 - SWING_MARGIN else q[k])
         return torch.stack(starts) if np.median(ratios) < 1 - SWING_MARGIN else None
 
@@ -333,6 +346,13 @@ class _Tracker:
         T = torch.stack([t for t, _ in self.history[-2:]])
         q = torch.stack([q for _, q in self.history[-2:]])
         return self.instrument.tool_pose(T, q)
+
+
+def _seen(swing_losses: torch.Tensor) -> torch.Tensor:
+    """The swings' losses (2 * S,), inf where another opening of the same side ties with it (SWING_TIE)."""
+    sides = swing_losses.view(2, -1)
+    tied = ((sides[:, :, None] - sides[:, None, :]).abs() <= SWING_TIE * sides[:, :, None]).sum(-1) > 1
+    return sides.masked_fill(tied, float("inf")).view(-1)
 
 
 def _reversed(solution: Solution) -> Solution:

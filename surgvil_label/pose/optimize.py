@@ -66,8 +66,11 @@ def refine(instrument: Instrument, T0: torch.Tensor, joints0: torch.Tensor, targ
         terms = loss_terms(instrument, T, q, targets, config, anchors, None if fresh else terms)
         if step == iterations:
             break
+        if step == 0:  # the frames whose wrist the image hardly shows keep their joints
+            held = _wrist_seen(terms) < config.wrist_frozen_below
         optimizer.zero_grad()
         terms["loss"].nan_to_num(nan=0.0).sum().backward()
+        joints.grad[held] = 0.0
         for p in (xi, joints):  # a degenerate pixel must not end the fit
             p.grad.nan_to_num_(nan=0.0, posinf=0.0, neginf=0.0)
         optimizer.step()
@@ -99,10 +102,13 @@ def _solution(T, q, terms: dict, targets: Targets) -> Solution:
         # visible pixels only, cannot vouch for what is hidden.
         rendered = (terms["frame"].mask > 0.5).flatten(1).sum(1).clamp(min=1)
         coverage = (targets.frame_mask > 0.5).flatten(1).sum(1) / rendered
-        crop = terms["crop"].mask.flatten(1)
-        wrist_seen = terms["crop_seen"].flatten(1).sum(1) / crop.sum(1).clamp(min=1e-6)
     return Solution(T, q, terms["loss"].detach(), terms["dice"].detach(), 1 - terms["ssim"].detach(), iou, coverage,
-                    wrist_seen)
+                    _wrist_seen(terms))
+
+
+def _wrist_seen(terms: dict) -> torch.Tensor:
+    with torch.no_grad():
+        return terms["crop_seen"].flatten(1).sum(1) / terms["crop"].mask.flatten(1).sum(1).clamp(min=1e-6)
 
 
 def _iou(rendered: torch.Tensor, observed: torch.Tensor) -> torch.Tensor:

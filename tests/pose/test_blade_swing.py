@@ -67,3 +67,14 @@ def test_a_blade_swung_open_along_the_line_of_sight_swings_back(episode, monkeyp
 def test_without_the_swing_the_blade_stays_open(episode, monkeypatch):
     errors = fitted_from_a_swung_blade(episode, monkeypatch, 1.0)  # no swing explains a frame by more than all of its loss
     assert np.median(errors["rotation_deg"]) > 12
+
+
+def test_a_swing_that_only_takes_its_blade_out_of_sight_is_not_counted():
+    # Two-tool 600103, frame 28: the fit's 23 deg scored 0.04335; swinging the first blade to
+    # 36, 52 and 64 deg put it behind the other instrument, where all three score alike.
+    losses = torch.tensor([0.1634599, 0.0605862, 0.0432673, 0.0432656, 0.0432653,
+                           0.3718621, 0.1771242, 0.3937326, 0.3974780, 0.4054680])
+    seen = fit._seen(losses)
+    assert torch.isinf(seen[2:5]).all()
+    assert torch.equal(seen[[0, 1, 5, 6, 7, 8, 9]], losses[[0, 1, 5, 6, 7, 8, 9]])
+    assert float(seen.min()) > 0.04335  # no swing left beats the fit

@@ -32,12 +32,12 @@ def covered(tool: np.ndarray, T: np.ndarray, K: np.ndarray) -> np.ndarray:
     return (xs - start[0]) * distal[0] + (ys - start[1]) * distal[1] > 0
 
 
-def tracked(episode, tell_hidden: bool) -> tuple[list, np.ndarray, np.ndarray]:
+def tracked(episode, tell_hidden: bool, config: FitConfig = FitConfig()) -> tuple[list, np.ndarray, np.ndarray]:
     """One window tracked from the first frame's true pose: its FrameFits, |origin error along the
     shaft| (m) per frame, and how far the shaft truly slid along itself since the first frame
     (what the covered view cannot show)."""
     gt = json.loads((episode / "gt.json").read_text())["frames"]
-    instrument, camera, config = load_instrument("mcs"), load_camera(episode / "camera.json"), FitConfig()
+    instrument, camera = load_instrument("mcs"), load_camera(episode / "camera.json")
     views = []
     for i, rgb in enumerate(read_frames(episode / "video.mp4")):
         tool = cv2.imread(str(episode / "masks" / f"{i:06d}.png"), cv2.IMREAD_GRAYSCALE) == 1
@@ -63,6 +63,21 @@ def test_a_hidden_wrist_keeps_the_tracked_place_along_the_shaft(episode):
     # With the wrist out of sight, roll and jaws are guesses: the frames say so.
     assert all(f.confidence < 0.1 and "low_confidence" in f.flags for f in frames)
     assert all(f.quality["wrist_seen"] < 0.1 for f in frames)
+
+
+@pytest.mark.slow
+def test_a_hidden_wrist_keeps_the_joints_it_was_last_seen_with(episode):
+    gt = json.loads((episode / "gt.json").read_text())["frames"]
+    last_seen = np.array([gt[0]["joints"][k] for k in ("pitch", "yaw", "jaw")])
+
+    def joints_moved_deg(config: FitConfig) -> np.ndarray:
+        frames, _, _ = tracked(episode, tell_hidden=True, config=config)
+        fitted = np.array([f.joints for f in frames])
+        return np.degrees(np.abs(fitted - last_seen)).max(1)
+
+    assert joints_moved_deg(FitConfig()).max() < 1e-3
+    # Left free, the optimiser walks them where nothing is seen (measured: 0.5-0.65 deg in 64 steps).
+    assert joints_moved_deg(FitConfig(wrist_frozen_below=0.0)).min() > 0.3
 
 
 @pytest.mark.slow
