@@ -72,6 +72,15 @@ def test_a_wrist_seen_again_after_an_occlusion_is_searched_afresh(episode, monke
     assert np.median(errors["tip_m"]) < 0.004
 
 
+@pytest.mark.slow
+def test_a_drifted_window_whose_wrist_is_hidden_is_not_searched_afresh(episode, monkeypatch):
+    """Behind another instrument a fresh search has nothing to go by: the window waits for the wrist."""
+    monkeypatch.setattr(fit, "WRIST_HIDDEN", 1.01)  # every window's wrist counts as hidden...
+    monkeypatch.setattr(fit, "WRIST_SEEN_AGAIN", math.inf)  # ... and none as seen again
+    errors = fitted_from_a_wrong_basin(episode, monkeypatch, fit.DRIFT_RATIO)
+    assert np.median(errors["rotation_deg"]) > 30
+
+
 def test_an_axis_pointing_back_along_the_shaft_is_not_taken_for_it():
     """A shaft does not turn round between frames: a mask's axis pointing the other way took
     the wrong end for the wrist, and neither moves the tracked pose nor seeds a fresh search."""
