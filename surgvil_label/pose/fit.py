@@ -56,10 +56,12 @@ WRIST_HIDDEN, WRIST_SEEN_AGAIN = 0.3, 0.6
 # this share of their loss, is fitted again from the swings. Any gain at all (0) against 1 %:
 # 12 development episodes from predicted masks 3.99 -> 3.39 deg, at 10-35 % more time.
 SWING_MARGIN = 0.0
-# A swing whose loss another opening of the same side matches to this share swings its
-# blade where nothing is seen (behind another instrument, out of the crop): its gain is only
-# the blade taken out of view, and it is not counted. Two-tool 600103, frames 28-31: openings
-# of 36, 52 and 64 deg within 5e-5 of each other, 0.2 % below the fitted 23 deg (truth 21).
+# Where another instrument is in view, a swing whose loss another opening of the same side
+# matches to this share has put its blade behind it, where nothing is seen: its gain is
+# only the blade taken out of view, and it is not counted. Two-tool 600103, frames 28-31:
+# openings of 36, 52 and 64 deg within 5e-5 of each other, 0.2 % below the fitted 23 deg
+# (truth 21). Blades swung past the frame's edge or behind the tool itself still count:
+# leaving those out too took single-tool 600102 from 2.77 to 6.15 deg.
 SWING_TIE = 1e-4
 
 

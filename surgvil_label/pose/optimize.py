@@ -107,6 +107,7 @@ def _solution(T, q, terms: dict, targets: Targets) -> Solution:
 
 
 def _wrist_seen(terms: dict) -> torch.Tensor:
+    """(B,) the share of the rendered wrist crop's tool the image shows (not hidden, in view)."""
     with torch.no_grad():
         return terms["crop_seen"].flatten(1).sum(1) / terms["crop"].mask.flatten(1).sum(1).clamp(min=1e-6)
 
