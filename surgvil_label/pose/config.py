@@ -21,8 +21,9 @@ class FitConfig:
     # instrument in front, the frame's edge) keeps its starting joints through refinement:
     # there the loss hardly changes with them, and Adam, whose steps do not shrink with the
     # gradient, walks them a step a time into poses the image never showed (two-tool
-    # 600103, frames 33-39: the jaw 20 -> 10 deg and a blade tip's last pixels lost).
-    wrist_frozen_below: float = 0.1
+    # 600103, frames 33-39: the jaw 20 -> 10 deg and a blade tip's last pixels lost). Chosen there:
+    # 600103's median rotation 5.42 deg with 0.1, 4.05 with 0.15, 4.76 with 0.2.
+    wrist_frozen_below: float = 0.15
     window: int = 8  # frames optimised together, coupled by the temporal term
     iterations: int = 64  # Adam steps per window
     first_iterations: int = 60  # for the hypotheses kept on the first frame
