@@ -2,7 +2,7 @@
 
     python benchmarks/pose_accuracy.py [--episodes 2] [--frames 60] [--device cpu] [--instruments lnd,mcs]
                                        [--tools 1,2] [--masks true|predicted] [--checkpoint CKPT]
-                                       [--first-seed 700000] [--set FIELD=VALUE ...]
+                                       [--precision auto|float32|bfloat16] [--first-seed 700000] [--set FIELD=VALUE ...]
 
 Seeds 700000-700999 are held out: settings are chosen on development seeds 600000-600999
 (`--first-seed 600000`) and calibrated on 900000-900999. With `--tools 2` (or 3) the other instruments cross
@@ -49,6 +49,7 @@ def main() -> None:
     parser.add_argument("--tools", default="1", help="instruments in view, e.g. 1 or 1,2")
     parser.add_argument("--masks", choices=("true", "predicted"), default="true")
     parser.add_argument("--checkpoint", type=Path, default=None, help="segmenter for --masks predicted (default: the shipped one)")
+    parser.add_argument("--precision", default="auto", help="what the segmenter computes in: auto, float32 or bfloat16")
     parser.add_argument("--first-seed", type=int, default=HELD_OUT_SEED,
                         help="the needle driver's first seed; the scissors' is 100 on (600000: development)")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
@@ -84,7 +85,8 @@ def run(tools: int, args) -> tuple[dict, float, int]:
                     from surgvil_label.segment.infer import segment_video
 
                     masks = episode / "predicted"
-                    segment_video(episode / "video.mp4", masks, checkpoint=args.checkpoint, device=args.device)
+                    segment_video(episode / "video.mp4", masks, checkpoint=args.checkpoint, device=args.device,
+                                  precision=args.precision)
                 if tools > 1:
                     masks = (true_target_masks(episode) if args.instances == "true"
                              else target_masks(episode, masks, instrument))

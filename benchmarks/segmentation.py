@@ -1,6 +1,7 @@
 """Segmentation accuracy and speed on held-out synthetic episodes (seeds 800000+, never trained on).
 
     python benchmarks/segmentation.py [--episodes 4] [--frames 30] [--size 960x540] [--checkpoint CKPT] [--threads N]
+                                      [--precision auto|float32|bfloat16]
                                       [--poses] [--work-width W] [--needle-offset X] [--guide-radius R]
                                       [--first-seed S]
 
@@ -25,7 +26,7 @@ import torch
 
 from surgvil_label.segment.augment import pad_to_stride
 from surgvil_label.segment.data import BENCHMARK_SEEDS, FrameSet, read_episode, to_working
-from surgvil_label.segment.infer import for_inference, segment_frames
+from surgvil_label.segment.infer import PRECISIONS, for_inference, segment_frames
 from surgvil_label.segment.model import load_segmenter
 from surgvil_label.segment.needle import needle_errors, needle_pose
 from surgvil_label.segment.train import iou_per_class
@@ -68,6 +69,7 @@ def main() -> None:
     parser.add_argument("--checkpoint", type=Path, default=None, help="default: the shipped segmenter")
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    parser.add_argument("--precision", choices=PRECISIONS, default="auto", help="what the network computes in")
     parser.add_argument("--poses", action="store_true", help="also fit every episode from predicted and true masks")
     parser.add_argument("--work-width", type=int, default=None, help="run the network at this width (default: the checkpoint's)")
     parser.add_argument("--needle-offset", type=float, default=None, help="the needle logit's offset (default: the checkpoint's)")
@@ -78,7 +80,7 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     width, height = (int(v) for v in args.size.split("x"))
-    model = for_inference(load_segmenter(args.checkpoint))
+    model = for_inference(load_segmenter(args.checkpoint), args.precision)
     model.config = model.config.overridden(args.work_width, args.needle_offset, args.guide_radius)
     with tempfile.TemporaryDirectory() as tmp:
         folders, labels = [], []
@@ -96,7 +98,7 @@ def main() -> None:
                  if args.poses else [])
     work_w, work_h = model.config.work_size(width, height)
     print(f"segmentation, {args.episodes} held-out episodes x {args.frames} frames at {width}x{height}, "
-          f"working size {work_w}x{work_h}, {torch.get_num_threads()} torch threads")
+          f"working size {work_w}x{work_h}, {torch.get_num_threads()} torch threads, {model.compute_dtype}")
     for label, (frames, predicted) in zip(labels, results):
         print(f"  {label:24s} {_iou_line(iou_per_class(predicted, frames.labels))}")
     for label, line in zip(labels, needles):

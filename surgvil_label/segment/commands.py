@@ -56,6 +56,9 @@ def add_commands(subparsers) -> None:
     segment.add_argument("--checkpoint", type=Path, default=None, help="segmenter checkpoint (default: the shipped one)")
     segment.add_argument("--batch-size", type=int, default=8)
     segment.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
+    segment.add_argument("--precision", default="auto",
+                         help="what the network computes in: auto, float32 or bfloat16 (default auto: bfloat16 "
+                              "where the device has bfloat16 instructions, else float32)")
     segment.add_argument("--overwrite", action="store_true", help="replace OUT if it holds files")
     segment.set_defaults(run=_segment)
 
@@ -84,6 +87,7 @@ def _segment(args) -> int:
 
     check_device(args.device)
     result = segment_video(args.video, args.out, args.start, args.end, checkpoint=args.checkpoint, device=args.device,
-                           batch_size=args.batch_size, progress=progress_bar("segment"), overwrite=args.overwrite)
+                           batch_size=args.batch_size, precision=args.precision, progress=progress_bar("segment"),
+                           overwrite=args.overwrite)
     print(f"{result.path}: {result.frames} masks in {result.seconds:.1f} s ({result.frames / result.seconds:.1f} frames/s)")
     return 0

@@ -23,6 +23,7 @@ from surgvil_label.segment.edges import guided_filter
 from surgvil_label.segment.model import SHIPPED, Segmenter, SegmenterConfig, load_segmenter
 
 Progress = Callable[[int, int], None]
+PRECISIONS = ("auto", "float32", "bfloat16")
 
 
 @dataclass(frozen=True)
@@ -32,18 +33,39 @@ class SegmentResult:
     seconds: float
 
 
-def for_inference(model: Segmenter) -> Segmenter:
+def for_inference(model: Segmenter, precision: str = "auto") -> Segmenter:
     """A copy with each batch norm folded into its convolution, weights channels-last.
 
     Same outputs (to float rounding), ~1.5x faster on CPU: the frames arrive as (N, H, W, 3)
     arrays, which are channels-last already, and the norms cost a fifth of the time.
+    `precision` is what the convolutions compute in (`PRECISIONS`): "auto" takes bfloat16
+    where the device has bfloat16 instructions (~2x faster again on such a CPU), else float32.
     """
     fused = copy.deepcopy(model).eval()
     for module in fused.modules():
         if isinstance(module, nn.Sequential) and len(module) > 1 and isinstance(module[0], nn.Conv2d) \
                 and isinstance(module[1], nn.BatchNorm2d):
             module[0], module[1] = fuse_conv_bn_eval(module[0], module[1]), nn.Identity()
+    fused.compute_dtype = compute_dtype(precision, next(fused.parameters()).device)
     return fused.to(memory_format=torch.channels_last)
+
+
+def compute_dtype(precision: str, device: torch.device) -> torch.dtype:
+    """The dtype `precision` (one of `PRECISIONS`) means on `device`."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision == "auto":
+        return torch.bfloat16 if _native_bfloat16(device) else torch.float32
+    return getattr(torch, precision)
+
+
+def _native_bfloat16(device: torch.device) -> bool:
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    # Without AVX512-BF16 or AMX, oneDNN emulates bfloat16 and is slower than float32.
+    # torch exposes the CPU's features only under these private names.
+    probes = (getattr(torch.cpu, name, None) for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported"))
+    return device.type == "cpu" and any(probe is not None and probe() for probe in probes)
 
 
 def predict_labels(model: Segmenter, frames: list[np.ndarray]) -> np.ndarray:
@@ -90,12 +112,12 @@ def segment_frames(model: Segmenter, frames: Iterable[np.ndarray], batch_size: i
 
 def segment_video(video: str | Path, out_dir: str | Path, start: int = 0, end: int | None = None, *,
                   checkpoint: str | Path | None = None, device: str = "cpu", batch_size: int = 8,
-                  progress: Progress | None = None, overwrite: bool = False) -> SegmentResult:
+                  precision: str = "auto", progress: Progress | None = None, overwrite: bool = False) -> SegmentResult:
     """Writes `out_dir/NNNNNN.png` for video frames [start, end), numbered from `start`.
 
     The folder appears only when every mask is written, with its note (`labels.segmenter_note`):
     the checkpoint and how far its tool edges sit out. `checkpoint` defaults to the shipped
-    segmenter; `end` to the video's end.
+    segmenter; `end` to the video's end; `precision` is `for_inference`'s.
     """
     from surgvil_label.video import probe_video, read_frames
 
@@ -107,7 +129,7 @@ def segment_video(video: str | Path, out_dir: str | Path, start: int = 0, end: i
                          f"pass 0 <= --start < --end <= {info.frames}")
     if batch_size < 1:
         raise ValueError(f"batch size must be >= 1, got {batch_size}")
-    model = for_inference(load_segmenter(checkpoint, device))
+    model = for_inference(load_segmenter(checkpoint, device), precision)
     total = end - start
     with staged_dir(out_dir, overwrite) as stage:
         for i, labels in enumerate(segment_frames(model, read_frames(video, start, end), batch_size)):

@@ -179,15 +179,20 @@ class Segmenter(nn.Module):
         self.head = nn.Conv2d(cin, len(CLASSES), 1)
         self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1) * 255, persistent=False)
         self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1) * 255, persistent=False)
+        # What the convolutions compute in; the logits come out float32 either way.
+        # `infer.for_inference` lowers it to bfloat16 where the device has the instructions.
+        self.compute_dtype = torch.float32
 
     def forward(self, rgb: torch.Tensor) -> torch.Tensor:
         if rgb.ndim != 4 or rgb.shape[1] != 3 or rgb.shape[2] % STRIDE or rgb.shape[3] % STRIDE:
             raise ValueError(f"expected (B, 3, H, W) with H, W multiples of {STRIDE}, got {tuple(rgb.shape)}")
-        features = self.encoder((rgb - self.mean) / self.std)
-        x, skips = features[-1], features[-2::-1] + [None]
-        for block, skip in zip(self.decoder, skips):
-            x = block(x, skip)
-        return self.head(x)
+        lowered = self.compute_dtype != torch.float32
+        with torch.autocast(rgb.device.type, dtype=self.compute_dtype, enabled=lowered):
+            features = self.encoder((rgb - self.mean) / self.std)
+            x, skips = features[-1], features[-2::-1] + [None]
+            for block, skip in zip(self.decoder, skips):
+                x = block(x, skip)
+            return self.head(x).float()
 
 
 def save_segmenter(model: Segmenter, path: str | Path, provenance: dict) -> None:

@@ -18,8 +18,9 @@ from surgvil_label.pose.targets import FrameViews, frame_intrinsics
 from surgvil_label.segment.infer import segment_video
 from surgvil_label.video import read_frames
 
-# Scissors whose first frame, from the segmenter's masks, every refined hypothesis fitted
-# as its twin (177 deg off): the twin of the best, refined, explains it better.
+# Scissors whose first frame, from the segmenter's float32 masks, every refined hypothesis
+# fitted as its twin (177 deg off): the twin of the best, refined, explains it better.
+# (Its bfloat16 masks differ by a few edge pixels, enough for this frame to escape the trap.)
 SEED = 700101
 
 
@@ -40,7 +41,7 @@ def test_a_half_turn_twin_holds_the_wrist_half_a_turn_about_the_jaw_bisector():
 def episode(synth_episode, tmp_path_factory):
     folder = synth_episode(instrument="mcs", frames=60, width=960, height=540, seed=SEED, border_occlusion=None)
     masks = tmp_path_factory.mktemp("predicted") / "masks"
-    segment_video(folder / "video.mp4", masks, end=1)
+    segment_video(folder / "video.mp4", masks, end=1, precision="float32")
     return folder, masks
 
 

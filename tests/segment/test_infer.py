@@ -9,7 +9,7 @@ import torch
 from surgvil_label.cli import main
 from surgvil_label.labels import SEGMENTER_NOTE
 from surgvil_label.segment.data import read_episode
-from surgvil_label.segment.infer import for_inference, segment_frames
+from surgvil_label.segment.infer import compute_dtype, for_inference, segment_frames
 from surgvil_label.segment.model import SHIPPED, Segmenter, load_segmenter
 from surgvil_label.segment.train import iou_per_class
 
@@ -28,7 +28,28 @@ def test_inference_copy_gives_the_same_logits():
             module.running_var.uniform_(0.5, 2)
     x = torch.rand(2, 3, 64, 96) * 255
     with torch.inference_mode():
-        assert torch.allclose(for_inference(model)(x), model(x), atol=1e-4)
+        assert torch.allclose(for_inference(model, "float32")(x), model(x), atol=1e-4)
+
+
+def test_bfloat16_inference_labels_nearly_every_pixel_as_float32_does(synth_episode):
+    episode = synth_episode(instrument="lnd", seed=800503, frames=2, width=960, height=540, needle=True)
+    images = read_episode(episode).images
+    precise, lowered = (for_inference(load_segmenter(), precision) for precision in ("float32", "bfloat16"))
+    assert (precise.compute_dtype, lowered.compute_dtype) == (torch.float32, torch.bfloat16)
+    x = torch.rand(1, 3, 64, 96) * 255
+    with torch.inference_mode():
+        assert lowered(x).dtype == torch.float32
+    labels = [np.stack(list(segment_frames(model, images))) for model in (precise, lowered)]
+    assert (labels[0] == labels[1]).mean() > 0.998
+    assert iou_per_class(labels[1], labels[0])["tool"] > 0.98
+
+
+def test_auto_precision_is_bfloat16_only_where_the_cpu_computes_it():
+    native = torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()
+    assert compute_dtype("auto", torch.device("cpu")) == (torch.bfloat16 if native else torch.float32)
+    assert compute_dtype("float32", torch.device("cpu")) == torch.float32
+    with pytest.raises(ValueError, match="precision must be one of auto, float32, bfloat16, got 'half'"):
+        compute_dtype("half", torch.device("cpu"))
 
 
 @pytest.mark.parametrize("instrument, seed", [("lnd", 800500), ("mcs", 800501)])
@@ -63,6 +84,7 @@ def test_segment_writes_one_mask_per_frame_of_the_range(synth_episode, tmp_path,
     (["--start", "4", "--end", "4"], r"frame range \[4, 4\)"),
     (["--checkpoint", "nowhere.safetensors"], "checkpoint not found"),
     (["--device", "nodevice"], "is not usable here"),
+    (["--precision", "half"], "precision must be one of auto, float32, bfloat16"),
 ])
 def test_bad_segment_input_exits_2_with_the_reason(synth_episode, tmp_path, capsys, args, message):
     episode = synth_episode(instrument="mcs", seed=800502, frames=8)
