@@ -26,7 +26,7 @@ import torch
 
 from surgvil_label.segment.augment import pad_to_stride
 from surgvil_label.segment.data import BENCHMARK_SEEDS, FrameSet, read_episode, to_working
-from surgvil_label.segment.infer import PRECISIONS, for_inference, segment_frames
+from surgvil_label.segment.infer import PRECISIONS, for_inference, segment_frames, working_logits
 from surgvil_label.segment.model import load_segmenter
 from surgvil_label.segment.needle import needle_errors, needle_pose
 from surgvil_label.segment.train import iou_per_class
@@ -49,15 +49,16 @@ def predicted_masks(model, episodes: list[Path], batch_size: int) -> list[tuple[
 
 
 def network_fps(model, frames: np.ndarray, batch_size: int, repeats: int = 3) -> float:
-    """Frames/s of the network alone on working-size, padded batches (inference mode)."""
+    """Frames/s of the network alone on working-size, padded batches (inference mode; both passes
+    where the config averages each frame with its mirror)."""
     size = model.config.work_size(frames.shape[2], frames.shape[1])
     batch = np.stack([pad_to_stride(to_working(f, size)) for f in frames[:batch_size]])
     x = torch.from_numpy(batch).permute(0, 3, 1, 2).float()
     with torch.inference_mode():
-        model(x)
+        working_logits(model, x)
         started = time.perf_counter()
         for _ in range(repeats):
-            model(x)
+            working_logits(model, x)
     return repeats * len(batch) / (time.perf_counter() - started)
 
 
@@ -74,6 +75,8 @@ def main() -> None:
     parser.add_argument("--work-width", type=int, default=None, help="run the network at this width (default: the checkpoint's)")
     parser.add_argument("--needle-offset", type=float, default=None, help="the needle logit's offset (default: the checkpoint's)")
     parser.add_argument("--guide-radius", type=int, default=None, help="the guided filter's radius (default: the checkpoint's)")
+    parser.add_argument("--flip-average", action=argparse.BooleanOptionalAction, default=None,
+                        help="average each frame's logits with its mirror's (default: the checkpoint's)")
     parser.add_argument("--first-seed", type=int, default=BENCHMARK_SEEDS[0],
                         help=f"episodes' first seed (default {BENCHMARK_SEEDS[0]}, held out; validation seeds are 200000+)")
     args = parser.parse_args()
@@ -81,7 +84,8 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     width, height = (int(v) for v in args.size.split("x"))
     model = for_inference(load_segmenter(args.checkpoint), args.precision)
-    model.config = model.config.overridden(args.work_width, args.needle_offset, args.guide_radius)
+    model.config = model.config.overridden(args.work_width, args.needle_offset, args.guide_radius,
+                                           flip_average=args.flip_average)
     with tempfile.TemporaryDirectory() as tmp:
         folders, labels = [], []
         for k in range(args.episodes):

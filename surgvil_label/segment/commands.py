@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from surgvil_label.terminal import check_device, progress_bar
@@ -44,6 +45,9 @@ def add_commands(subparsers) -> None:
     train.add_argument("--tool-edge", type=float, default=None, metavar="PX",
                        help="how far its tool masks' edges sit outside the tool's, as measured; the fit takes it back "
                             "(default: the --init checkpoint's, else 0)")
+    train.add_argument("--flip-average", action=argparse.BooleanOptionalAction, default=None,
+                       help="when segmenting, average each frame's logits with its mirror image's "
+                            "(default: the --init checkpoint's, else off)")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
     train.set_defaults(run=_train)
@@ -77,7 +81,7 @@ def _train(args) -> int:
     report = train_segmenter(args.out, config, cache=args.frames, user_data=args.user_data, init=init,
                              work_width=args.work_width, needle_offset=args.needle_offset,
                              guide_radius=args.guide_radius, tool_edge_px=args.tool_edge,
-                             device=args.device, restart=args.restart, log=lambda line: print(line, flush=True))
+                             flip_average=args.flip_average, device=args.device, restart=args.restart, log=lambda line: print(line, flush=True))
     print(f"{args.out}: {report['trained']['train']['steps']} steps in {report['trained']['seconds']:.0f} s")
     return 0
 

@@ -71,7 +71,7 @@ def _native_bfloat16(device: torch.device) -> bool:
 def predict_labels(model: Segmenter, frames: list[np.ndarray]) -> np.ndarray:
     """Labels (N, H, W) uint8 in {0 background, 1 tool, 2 needle} for RGB uint8 frames (N, H, W, 3) of one size.
 
-    The logits, not the labels, are upsampled from the working size, so edges stay smooth
+    The logits (`working_logits`), not the labels, are upsampled from the working size, so edges stay smooth
     and sub-working-pixel structures (the needle's wire) keep their width; with the
     config's `guide_radius`, the probabilities then follow the frame's own edges.
     """
@@ -81,9 +81,18 @@ def predict_labels(model: Segmenter, frames: list[np.ndarray]) -> np.ndarray:
     batch = np.stack([pad_to_stride(to_working(f, (work_w, work_h))) for f in frames])
     with torch.inference_mode():
         x = torch.from_numpy(batch).to(device).permute(0, 3, 1, 2).float()
-        logits = model(x)[:, :, :work_h, :work_w]
+        logits = working_logits(model, x)[:, :, :work_h, :work_w]
         # Frame by frame from here: a batch at the frame's size outgrows the CPU's caches.
         return np.stack([_frame_labels(one[None], frame, model.config) for one, frame in zip(logits, frames)])
+
+
+def working_logits(model: Segmenter, x: torch.Tensor) -> torch.Tensor:
+    """Logits (N, 3, H, W) of padded working-size frames (N, 3, H, W), averaged with their mirror's
+    where the config says `flip_average`. Call it under inference mode."""
+    logits = model(x)
+    if model.config.flip_average:
+        logits = (logits + model(x.flip(-1)).flip(-1)) / 2
+    return logits
 
 
 def _frame_labels(logits: torch.Tensor, frame: np.ndarray, config: SegmenterConfig) -> np.ndarray:

@@ -52,6 +52,9 @@ class SegmenterConfig:
     # How far its tool masks' edges sit outside the tool's, frame pixels (measured, not used
     # to segment): written in each mask folder's note, for the fit to take back.
     tool_edge_px: float = 0.0
+    # Whether a frame's logits are averaged with those of its mirror image, mirrored back
+    # (test-time augmentation): the thin wire and thread are found more often, at twice the cost.
+    flip_average: bool = False
 
     def __post_init__(self):
         if not 0.25 <= self.width_mult <= 1.5:
@@ -68,6 +71,7 @@ class SegmenterConfig:
         if not -1.0 <= self.tool_edge_px <= 1.0:
             raise ValueError(f"tool_edge_px must be within [-1, 1] pixels, got {self.tool_edge_px}")
         object.__setattr__(self, "decoder_channels", tuple(int(c) for c in self.decoder_channels))
+        object.__setattr__(self, "flip_average", bool(self.flip_average))
 
     def work_size(self, width: int, height: int) -> tuple[int, int]:
         """(width, height) that a frame of this size is resized to before padding."""
@@ -80,13 +84,14 @@ class SegmenterConfig:
     def from_dict(cls, d: dict) -> SegmenterConfig:
         return cls(float(d["width_mult"]), int(d["work_width"]), tuple(d["decoder_channels"]),
                    float(d.get("needle_offset", 0.0)), int(d.get("guide_radius", 0)), float(d.get("guide_eps", 0.01)),
-                   float(d.get("tool_edge_px", 0.0)))
+                   float(d.get("tool_edge_px", 0.0)), bool(d.get("flip_average", False)))
 
     def overridden(self, work_width: int | None = None, needle_offset: float | None = None,
-                   guide_radius: int | None = None, tool_edge_px: float | None = None) -> SegmenterConfig:
+                   guide_radius: int | None = None, tool_edge_px: float | None = None,
+                   flip_average: bool | None = None) -> SegmenterConfig:
         """This config with the given fields replaced (None keeps a field)."""
         given = {"work_width": work_width, "needle_offset": needle_offset, "guide_radius": guide_radius,
-                 "tool_edge_px": tool_edge_px}
+                 "tool_edge_px": tool_edge_px, "flip_average": flip_average}
         return replace(self, **{k: v for k, v in given.items() if v is not None})
 
     def labels(self, logits: torch.Tensor) -> torch.Tensor:

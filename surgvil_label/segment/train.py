@@ -124,20 +124,20 @@ def train_segmenter(out: str | Path, config: TrainConfig = TrainConfig(), *, mod
                     cache: str | Path = "data/segment-frames", user_data: str | Path | None = None,
                     init: str | Path | None = None, work_width: int | None = None,
                     needle_offset: float | None = None, guide_radius: int | None = None,
-                    tool_edge_px: float | None = None, device: str = "cpu",
+                    tool_edge_px: float | None = None, flip_average: bool | None = None, device: str = "cpu",
                     restart: bool = False,
                     log: Log = print) -> dict:
     """Trains (or fine-tunes from `init`) and writes the checkpoint `out` (+ `.json`); returns its provenance.
 
-    `work_width` (the resolution trained and segmented at), `needle_offset`, `guide_radius` and
-    `tool_edge_px` (see `SegmenterConfig`) default to the init checkpoint's, else to `model_config`'s. A
+    `work_width` (the resolution trained and segmented at), `needle_offset`, `guide_radius`,
+    `tool_edge_px` and `flip_average` (see `SegmenterConfig`) default to the init checkpoint's, else to `model_config`'s. A
     fine-tuned checkpoint keeps its init's provenance under "init_trained".
     """
     started = time.perf_counter()
     if config.threads:
         torch.set_num_threads(config.threads)
     model = load_segmenter(init, device) if init is not None else Segmenter(model_config or SegmenterConfig()).to(device)
-    model.config = model.config.overridden(work_width, needle_offset, guide_radius, tool_edge_px)
+    model.config = model.config.overridden(work_width, needle_offset, guide_radius, tool_edge_px, flip_average)
     work_width = model.config.work_width
     train_set, val_sets, sources = _datasets(config, cache, user_data, work_width, log)
     lr = config.lr or (5e-4 if init is not None else 2e-3)

@@ -9,8 +9,8 @@ import torch
 from surgvil_label.cli import main
 from surgvil_label.labels import SEGMENTER_NOTE
 from surgvil_label.segment.data import read_episode
-from surgvil_label.segment.infer import compute_dtype, for_inference, segment_frames
-from surgvil_label.segment.model import SHIPPED, Segmenter, load_segmenter
+from surgvil_label.segment.infer import compute_dtype, for_inference, segment_frames, working_logits
+from surgvil_label.segment.model import SHIPPED, Segmenter, SegmenterConfig, load_segmenter
 from surgvil_label.segment.train import iou_per_class
 
 
@@ -42,6 +42,18 @@ def test_bfloat16_inference_labels_nearly_every_pixel_as_float32_does(synth_epis
     labels = [np.stack(list(segment_frames(model, images))) for model in (precise, lowered)]
     assert (labels[0] == labels[1]).mean() > 0.998
     assert iou_per_class(labels[1], labels[0])["tool"] > 0.98
+
+
+def test_flip_averaged_logits_mirror_with_the_frame():
+    torch.manual_seed(0)
+    model = for_inference(Segmenter(SegmenterConfig(flip_average=True)).eval(), "float32")
+    x = torch.rand(1, 3, 64, 96) * 255
+    with torch.inference_mode():
+        averaged, of_mirror = working_logits(model, x), working_logits(model, x.flip(-1))
+        torch.testing.assert_close(of_mirror, averaged.flip(-1), atol=1e-4, rtol=0)
+        torch.testing.assert_close(averaged, (model(x) + model(x.flip(-1)).flip(-1)) / 2)
+        model.config = SegmenterConfig(flip_average=False)
+        assert not torch.allclose(working_logits(model, x.flip(-1)), working_logits(model, x).flip(-1), atol=1e-4)
 
 
 def test_auto_precision_is_bfloat16_only_where_the_cpu_computes_it():

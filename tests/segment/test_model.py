@@ -73,13 +73,14 @@ def test_labels_are_the_argmax_after_the_offset_ties_to_the_lower_class():
     assert torch.equal(SegmenterConfig(needle_offset=-1.0).labels(logits), expected.to(torch.uint8))
 
 
-def test_a_config_saved_without_a_needle_offset_guided_filter_or_edge_loads_with_none():
-    config = SegmenterConfig(needle_offset=-3.0, guide_radius=2, guide_eps=0.03, tool_edge_px=0.3)
+def test_a_config_saved_without_a_needle_offset_guided_filter_edge_or_flip_loads_with_none():
+    config = SegmenterConfig(needle_offset=-3.0, guide_radius=2, guide_eps=0.03, tool_edge_px=0.3, flip_average=True)
     older = {k: v for k, v in config.to_dict().items()
-             if k not in ("needle_offset", "guide_radius", "guide_eps", "tool_edge_px")}
+             if k not in ("needle_offset", "guide_radius", "guide_eps", "tool_edge_px", "flip_average")}
     assert SegmenterConfig.from_dict(older).needle_offset == 0.0
     assert SegmenterConfig.from_dict(older).guide_radius == 0
     assert SegmenterConfig.from_dict(older).tool_edge_px == 0.0
+    assert SegmenterConfig.from_dict(older).flip_average is False
     assert SegmenterConfig.from_dict(config.to_dict()) == config
 
 

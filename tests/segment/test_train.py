@@ -63,10 +63,10 @@ def test_fine_tuning_at_another_width_trains_and_runs_there_and_keeps_the_init_h
     save_segmenter(Segmenter(TINY), start, {"trained": {"steps": "earlier run"}})
     out = tmp_path / "wider.safetensors"
     train_segmenter(out, TrainConfig(steps=2, **QUICK), user_data=user_dir, init=start, work_width=160,
-                    needle_offset=-1.5, guide_radius=1, tool_edge_px=0.25, log=lambda _: None)
+                    needle_offset=-1.5, guide_radius=1, tool_edge_px=0.25, flip_average=True, log=lambda _: None)
     info = checkpoint_info(out)
     assert info["config"]["needle_offset"] == -1.5 and info["config"]["guide_radius"] == 1
-    assert info["config"]["tool_edge_px"] == 0.25
+    assert info["config"]["tool_edge_px"] == 0.25 and info["config"]["flip_average"] is True
     assert info["config"]["work_width"] == 160 and load_segmenter(out).config.work_size(960, 540) == (160, 90)
     assert info["init_trained"]["config"]["work_width"] == 128
     assert info["init_trained"]["trained"] == {"steps": "earlier run"}
