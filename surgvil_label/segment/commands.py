@@ -81,7 +81,8 @@ def _train(args) -> int:
     report = train_segmenter(args.out, config, cache=args.frames, user_data=args.user_data, init=init,
                              work_width=args.work_width, needle_offset=args.needle_offset,
                              guide_radius=args.guide_radius, tool_edge_px=args.tool_edge,
-                             flip_average=args.flip_average, device=args.device, restart=args.restart, log=lambda line: print(line, flush=True))
+                             flip_average=args.flip_average, device=args.device, restart=args.restart,
+                             log=lambda line: print(line, flush=True))
     print(f"{args.out}: {report['trained']['train']['steps']} steps in {report['trained']['seconds']:.0f} s")
     return 0
 

@@ -71,9 +71,9 @@ def _native_bfloat16(device: torch.device) -> bool:
 def predict_labels(model: Segmenter, frames: list[np.ndarray]) -> np.ndarray:
     """Labels (N, H, W) uint8 in {0 background, 1 tool, 2 needle} for RGB uint8 frames (N, H, W, 3) of one size.
 
-    The logits (`working_logits`), not the labels, are upsampled from the working size, so edges stay smooth
-    and sub-working-pixel structures (the needle's wire) keep their width; with the
-    config's `guide_radius`, the probabilities then follow the frame's own edges.
+    The logits (`working_logits`), not the labels, are upsampled from the working size, so
+    edges stay smooth and sub-working-pixel structures (the needle's wire) keep their width;
+    with the config's `guide_radius`, the probabilities then follow the frame's own edges.
     """
     h, w = frames[0].shape[:2]
     work_w, work_h = model.config.work_size(w, h)
