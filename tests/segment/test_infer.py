@@ -44,6 +44,15 @@ def test_bfloat16_inference_labels_nearly_every_pixel_as_float32_does(synth_epis
     assert iou_per_class(labels[1], labels[0])["tool"] > 0.98
 
 
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_cuda_labels_nearly_every_pixel_as_the_cpu_does(synth_episode):
+    episode = synth_episode(instrument="mcs", seed=800503, frames=2, width=960, height=540, needle=True)
+    images = read_episode(episode).images
+    on_cpu, on_gpu = (np.stack(list(segment_frames(for_inference(load_segmenter(device=device)), images)))
+                      for device in ("cpu", "cuda"))
+    assert (on_cpu == on_gpu).mean() > 0.998
+
+
 def test_flip_averaged_logits_mirror_with_the_frame():
     torch.manual_seed(0)
     model = for_inference(Segmenter(SegmenterConfig(flip_average=True)).eval(), "float32")
