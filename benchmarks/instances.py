@@ -6,7 +6,8 @@
 On `synth --tools 2` and `--tools 3` episodes (seeds 900000+) where the synthesizer has
 them (SynthConfig.tools), else on hand-drawn clips of 2-3 crossing, pivoting shafts that
 leave the view for up to 10 frames. Tracks the ground-truth tool masks (label 1), so the
-figures are the tracker's alone, or with `--masks predicted` (synth only) the shipped
+figures are the tracker's alone (a shot opening with instruments touching tracked backwards as well,
+as the instances stage does), or with `--masks predicted` (synth only) the shipped
 segmenter's masks of the video, and prints per episode and overall:
 identity switches (CLEAR-MOT style) and their rate per 1,000 frames, the share of true
 instrument-frames matched at IoU >= 0.5, the mean IoU of matched instruments, the number
@@ -23,7 +24,7 @@ import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from surgvil_label.segment.instances import identity_switches, track_instances
+from surgvil_label.segment.instances import identity_switches, track_instances, track_opening_backwards
 
 
 def synth_clip(folder: Path, tools: int, seed: int, frames: int, size, predicted: bool = False) -> tuple[list, list]:
@@ -109,6 +110,8 @@ def main() -> None:
                                 else hand_clip(tools, seed, args.frames, size))
             started = time.perf_counter()
             pred = list(track_instances(masks))
+            track_opening_backwards(masks.__getitem__, pred.__getitem__, pred.__setitem__, 0, len(pred),
+                                    next_id=int(max(p.max() for p in pred)) + 1)
             fps = len(pred) / (time.perf_counter() - started)
             n = identity_switches(pred, truth)
             switches, frames = switches + n, frames + len(pred)

@@ -20,7 +20,8 @@ import numpy as np
 
 from surgvil_label.files import staged_dir, write_json
 from surgvil_label.labels import OTHER_INSTRUMENT, TOOL, TOOL_VALUES, copy_segmenter_note
-from surgvil_label.segment.instances import InstanceConfig, Target, choose_target, track_instances
+from surgvil_label.segment.instances import (InstanceConfig, Target, choose_target, track_instances,
+                                             track_opening_backwards)
 
 MARKER = ".instances.json"  # inside a rewritten masks/: its originals are in masks_all/
 CONTESTED_MARGIN = 0.03  # of the image width: about half a shaft at working distance
@@ -47,15 +48,19 @@ def write_instances(folder: str | Path, target: Target = "auto", config: Instanc
     source = segmented_masks(folder)
     files = _mask_files(source)
     bounds = sorted({0, len(files), *(c for c in cuts if 0 < c < len(files))})
-    seen: dict[int, list[int]] = {}  # id -> frames seen
     with staged_dir(folder / "instances", overwrite=True) as stage:
         tools = (_tool(_read(f)) for f in files)
+        next_id = 1
         for i, ids in enumerate(track_instances(tools, config, bounds[1:-1])):
             cv2.imwrite(str(stage / f"{i:06d}.png"), ids)
-            for k in np.unique(ids[ids > 0]):
-                seen.setdefault(int(k), []).append(i)
+            next_id = max(next_id, int(ids.max()) + 1)
             if progress:
                 progress(i + 1, 2 * len(files))
+        for start, end in zip(bounds, bounds[1:]):
+            next_id = track_opening_backwards(lambda i: _tool(_read(files[i])), lambda i: _read(stage / files[i].name),
+                                              lambda i, ids: cv2.imwrite(str(stage / files[i].name), ids),
+                                              start, end, config, next_id)
+        seen = _frames_seen(stage, len(files))
         shots = _shot_targets(stage, bounds, seen, target, config)
     if source.name == "masks":
         with staged_dir(folder / "masks_all", overwrite=True) as stage:
@@ -66,6 +71,16 @@ def write_instances(folder: str | Path, target: Target = "auto", config: Instanc
     _write_target_masks(folder, shots, progress)
     write_json(folder / "instances.json", document)
     return document
+
+
+def _frames_seen(instances: Path, frames: int) -> dict[int, list[int]]:
+    """Track id -> the frames it is seen in."""
+    seen: dict[int, list[int]] = {}
+    for i in range(frames):
+        ids = _read(instances / f"{i:06d}.png")
+        for k in np.unique(ids[ids > 0]):
+            seen.setdefault(int(k), []).append(i)
+    return seen
 
 
 def _shot_targets(instances: Path, bounds: list[int], seen: dict[int, list[int]], target: Target,

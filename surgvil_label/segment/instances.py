@@ -12,13 +12,18 @@ apart by where their shafts enter the view: each stretch of the image border a c
 crosses seeds one shaft. A track unseen for up to `memory_frames` frames is re-identified
 when a component reappears near its predicted region.
 
+A shot that opens with instruments already touching has no history to split them by: its
+opening frames, up to the first where the instruments lie apart, are tracked again
+backwards from that frame (`track_opening_backwards`), so that each split has the
+history of frames already apart.
+
 A scene cut ends every track: the next shot's instruments get new ids. The episode
 folder's files are written by `instance_folder.py`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Collection, Iterable, Iterator
+from collections.abc import Callable, Collection, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -269,6 +274,49 @@ def track_instances(tool_masks: Iterable[np.ndarray], config: InstanceConfig = I
         small = cv2.resize(tool.astype(np.float32), size, interpolation=cv2.INTER_AREA) >= 0.5
         ids = cv2.resize(tracker.step(small), (w, h), interpolation=cv2.INTER_NEAREST)
         yield _grow(np.where(tool, ids, 0).astype(np.uint8), tool)
+
+
+def instruments_apart(ids: np.ndarray) -> bool:
+    """Whether each connected part of a frame's instrument pixels (track ids (H, W)) holds one track."""
+    n, parts = cv2.connectedComponents((ids > 0).astype(np.uint8), connectivity=8)
+    return all(len(np.unique(ids[parts == k])) == 1 for k in range(1, n))
+
+
+def track_opening_backwards(tool_at: Callable[[int], np.ndarray], ids_at: Callable[[int], np.ndarray],
+                            write: Callable[[int, np.ndarray], None], start: int, end: int,
+                            config: InstanceConfig = InstanceConfig(), next_id: int = 1) -> int:
+    """Tracks a shot's frames [start, end) before the first whose instruments lie apart again,
+    backwards from that frame, and `write`s their ids; a shot apart from its start, or never,
+    is left as tracked forwards. Frames come by index: `tool_at` the tool mask (H, W) bool,
+    `ids_at` the forward track ids. Backward tracks take the forward ids they overlap in that
+    frame; an instrument only they show gets a new one from `next_id`. Returns the next unused id.
+    """
+    apart = next((i for i in range(start, end) if instruments_apart(ids_at(i))), start)
+    if apart == start:
+        return next_id
+    order = range(apart, start - 1, -1)
+    tracked = track_instances((tool_at(i) for i in order), config)
+    mapping = backward_ids(ids_at(apart), next(tracked), next_id)  # frame `apart` keeps its forward ids
+    for i, ids in zip(order[1:], tracked):
+        for k in np.unique(ids[ids > 0]):  # an instrument the frames after never showed
+            mapping.setdefault(int(k), max([next_id - 1, *mapping.values()]) + 1)
+        lookup = np.zeros(256, np.uint8)
+        lookup[list(mapping)] = list(mapping.values())
+        write(i, lookup[ids])
+    return max([next_id - 1, *mapping.values()]) + 1
+
+
+def backward_ids(forward: np.ndarray, backward: np.ndarray, next_id: int) -> dict[int, int]:
+    """Backward-tracked ids -> forward ones, matched by overlap in the frame both tracks start
+    from (instruments apart, so each part is one instrument); unmatched ones get new ids from `next_id`."""
+    mapping = {}
+    for k in (int(k) for k in np.unique(backward[backward > 0])):
+        shared = forward[(backward == k) & (forward > 0)]
+        if shared.size:
+            mapping[k] = int(np.bincount(shared).argmax())
+        else:
+            mapping[k], next_id = next_id, next_id + 1
+    return mapping
 
 
 def parse_target(text: str) -> Target:

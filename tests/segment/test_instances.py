@@ -8,8 +8,8 @@ import pytest
 
 from surgvil_label.segment.instance_folder import MARKER, target_labels, write_instances
 from surgvil_label.segment._shaft_entries import _border_runs, _shaft_band
-from surgvil_label.segment.instances import (InstanceConfig, choose_target, identity_switches, parse_target,
-                                             track_instances)
+from surgvil_label.segment.instances import (InstanceConfig, backward_ids, choose_target, identity_switches,
+                                             instruments_apart, parse_target, track_instances)
 
 H, W = 120, 160
 
@@ -268,6 +268,47 @@ def test_write_instances_refuses_a_point_off_the_instruments_and_changes_nothing
         write_instances(folder, (80, 5))
     assert [np.array_equal(a, b) for a, b in zip(read_all(folder / "masks"), original)] == [True] * 12
     assert not (folder / "masks_all").exists() and not (folder / "instances").exists()
+
+
+def opening_clip(frames=12, touching=6):
+    """Two instruments meeting tip to tip for the first `touching` frames, then drawing apart."""
+    gt = []
+    for t in range(frames):
+        gap = 0 if t < touching else 4 * (t - touching + 1)
+        gt.append(paint([instrument((75 - gap / 2, 60), 181, 14), instrument((77 + gap / 2, 59), 359, 10)]))
+    return gt
+
+
+def test_a_shot_opening_with_instruments_touching_is_split_from_the_first_frame_they_are_apart(two_tool_episode):
+    folder, _ = two_tool_episode
+    gt = opening_clip()
+    for t, g in enumerate(gt):
+        cv2.imwrite(str(folder / "masks" / f"{t:06d}.png"), (g > 0).astype(np.uint8))
+    forward = list(track_instances(g > 0 for g in gt))
+    assert [instruments_apart(p) for p in forward] == [False] * 6 + [True] * 6
+    document = write_instances(folder, (40, 60))
+    assert document["target"] == 1 and [t["id"] for t in document["tracks"]] == [1, 2]
+    instances = read_all(folder / "instances")
+    assert [np.array_equal(a, b) for a, b in zip(instances[6:], forward[6:])] == [True] * 6  # apart: as tracked
+    split = [min(iou(p == k, g == k) for k in (1, 2)) for p, g in zip(instances, gt)]
+    by_entries = [min(iou(p == k, g == k) for k in (1, 2)) for p, g in zip(forward, gt)]
+    # Tracked back from frame 6 rather than split by where the shafts enter (frame 0: 0.81).
+    assert min(split[:6]) > 0.9 and by_entries[0] < 0.85
+    # The target's tool pixels are its own; those next to the other instrument are left to neither.
+    masks = read_all(folder / "masks")
+    assert all(iou(m == 1, g == 1) > 0.8 and not ((m == 1) & (g != 1)).any() for m, g in zip(masks, gt))
+
+
+def test_instruments_apart_and_backward_ids():
+    ids = np.zeros((10, 20), np.uint8)
+    ids[2:5, 1:6], ids[2:5, 10:15] = 1, 2
+    assert instruments_apart(ids) and instruments_apart(np.zeros_like(ids))
+    touching = ids.copy()
+    touching[3, 6:10] = 2
+    assert not instruments_apart(touching)
+    backward = np.where(ids == 1, 7, np.where(ids == 2, 3, 0)).astype(np.uint8)
+    backward[7:9, 1:4] = 9  # only the backward pass sees it
+    assert backward_ids(ids, backward, next_id=5) == {7: 1, 3: 2, 9: 5}
 
 
 def cut_clip():
