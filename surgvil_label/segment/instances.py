@@ -33,6 +33,8 @@ import numpy as np
 from surgvil_label.segment._shaft_entries import _new_entries, _shafts
 
 Target = tuple[int, int] | Literal["auto"]
+TOO_MANY_TRACKS = ("more than 255 instrument tracks in one episode; the tool masks are too fragmented to track "
+                   "(check the segmentation) or split the video into shorter episodes")
 _K3 = np.ones((3, 3), np.uint8)
 
 
@@ -129,8 +131,7 @@ class _Tracker:
 
     def _new_id(self) -> int:
         if self.next_id > 255:
-            raise ValueError("more than 255 instrument tracks in one episode; the tool masks are too fragmented "
-                             "to track (check the segmentation) or split the video into shorter episodes")
+            raise ValueError(TOO_MANY_TRACKS)
         self.next_id += 1
         return self.next_id - 1
 
@@ -300,6 +301,8 @@ def track_opening_backwards(tool_at: Callable[[int], np.ndarray], ids_at: Callab
     for i, ids in zip(order[1:], tracked):
         for k in np.unique(ids[ids > 0]):  # an instrument the frames after never showed
             mapping.setdefault(int(k), max([next_id - 1, *mapping.values()]) + 1)
+        if max(mapping.values(), default=0) > 255:
+            raise ValueError(TOO_MANY_TRACKS)
         lookup = np.zeros(256, np.uint8)
         lookup[list(mapping)] = list(mapping.values())
         write(i, lookup[ids])
