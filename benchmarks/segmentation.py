@@ -1,7 +1,7 @@
 """Segmentation accuracy and speed on held-out synthetic episodes (seeds 800000+, never trained on).
 
     python benchmarks/segmentation.py [--episodes 4] [--frames 30] [--size 960x540] [--checkpoint CKPT] [--threads N]
-                                      [--precision auto|float32|bfloat16]
+                                      [--precision auto|float32|bfloat16] [--flip-average | --no-flip-average]
                                       [--poses] [--work-width W] [--needle-offset X] [--guide-radius R]
                                       [--first-seed S]
 
