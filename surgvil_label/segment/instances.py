@@ -277,10 +277,15 @@ def track_instances(tool_masks: Iterable[np.ndarray], config: InstanceConfig = I
         yield _grow(np.where(tool, ids, 0).astype(np.uint8), tool)
 
 
-def instruments_apart(ids: np.ndarray) -> bool:
-    """Whether each connected part of a frame's instrument pixels (track ids (H, W)) holds one track."""
-    n, parts = cv2.connectedComponents((ids > 0).astype(np.uint8), connectivity=8)
-    return all(len(np.unique(ids[parts == k])) == 1 for k in range(1, n))
+def instruments_apart(ids: np.ndarray, config: InstanceConfig = InstanceConfig()) -> bool:
+    """Whether each component of a frame's instrument pixels (track ids (H, W)) holds one track,
+    the components as the tracker sees them: at its working size, opened, specks dropped (so a
+    bridge of a pixel or two between two tracks does not count as touching)."""
+    h, w = ids.shape
+    if w > config.work_width:
+        ids = cv2.resize(ids, (config.work_width, max(1, round(h * config.work_width / w))),
+                         interpolation=cv2.INTER_NEAREST)
+    return all(len(np.unique(ids[part])) == 1 for part in _components(ids > 0, config))
 
 
 def track_opening_backwards(tool_at: Callable[[int], np.ndarray], ids_at: Callable[[int], np.ndarray],
@@ -292,7 +297,7 @@ def track_opening_backwards(tool_at: Callable[[int], np.ndarray], ids_at: Callab
     `ids_at` the forward track ids. Backward tracks take the forward ids they overlap in that
     frame; an instrument only they show gets a new one from `next_id`. Returns the next unused id.
     """
-    apart = next((i for i in range(start, end) if instruments_apart(ids_at(i))), start)
+    apart = next((i for i in range(start, end) if instruments_apart(ids_at(i), config)), start)
     if apart == start:
         return next_id
     order = range(apart, start - 1, -1)

@@ -303,9 +303,10 @@ def test_instruments_apart_and_backward_ids():
     ids = np.zeros((10, 20), np.uint8)
     ids[2:5, 1:6], ids[2:5, 10:15] = 1, 2
     assert instruments_apart(ids) and instruments_apart(np.zeros_like(ids))
-    touching = ids.copy()
-    touching[3, 6:10] = 2
-    assert not instruments_apart(touching)
+    bridged, touching = ids.copy(), ids.copy()
+    bridged[2, 6:10] = 2  # a pixel wide: the tracker's opening breaks it
+    touching[2:5, 6:10] = 2
+    assert instruments_apart(bridged) and not instruments_apart(touching)
     backward = np.where(ids == 1, 7, np.where(ids == 2, 3, 0)).astype(np.uint8)
     backward[7:9, 1:4] = 9  # only the backward pass sees it
     assert backward_ids(ids, backward, next_id=5) == {7: 1, 3: 2, 9: 5}
