@@ -271,20 +271,24 @@ def track_instances(tool_masks: Iterable[np.ndarray], config: InstanceConfig = I
         if w <= config.work_width:
             yield tracker.step(tool)
             continue
-        size = (config.work_width, max(1, round(h * config.work_width / w)))
-        small = cv2.resize(tool.astype(np.float32), size, interpolation=cv2.INTER_AREA) >= 0.5
+        small = cv2.resize(tool.astype(np.float32), _tracking_size(tool.shape, config),
+                           interpolation=cv2.INTER_AREA) >= 0.5
         ids = cv2.resize(tracker.step(small), (w, h), interpolation=cv2.INTER_NEAREST)
         yield _grow(np.where(tool, ids, 0).astype(np.uint8), tool)
+
+
+def _tracking_size(shape: tuple[int, ...], config: InstanceConfig) -> tuple[int, int]:
+    """(width, height) a frame of `shape` (H, W) is tracked at: `config.work_width` wide, aspect kept."""
+    h, w = shape[:2]
+    return config.work_width, max(1, round(h * config.work_width / w))
 
 
 def instruments_apart(ids: np.ndarray, config: InstanceConfig = InstanceConfig()) -> bool:
     """Whether each component of a frame's instrument pixels (track ids (H, W)) holds one track,
     the components as the tracker sees them: at its working size, opened, specks dropped (so a
     bridge of a pixel or two between two tracks does not count as touching)."""
-    h, w = ids.shape
-    if w > config.work_width:
-        ids = cv2.resize(ids, (config.work_width, max(1, round(h * config.work_width / w))),
-                         interpolation=cv2.INTER_NEAREST)
+    if ids.shape[1] > config.work_width:
+        ids = cv2.resize(ids, _tracking_size(ids.shape, config), interpolation=cv2.INTER_NEAREST)
     return all(len(np.unique(ids[part])) == 1 for part in _components(ids > 0, config))
 
 
