@@ -227,7 +227,20 @@ def quality_summary(folder: str | Path) -> dict:
         "cuts": None if motion is None else motion["cuts"],
         "instruments": None if instances is None else len(instances["tracks"]),
         "target": None if instances is None else instances["target"],
+        # Runs [first, last] of frames whose split from another instrument is the tracker's guess.
+        "target_touching": None if instances is None else _runs(instances.get("target_touching_frames", [])),
     }
+
+
+def _runs(frames: list[int]) -> list[list[int]]:
+    """Sorted frame indices as runs [first, last] of consecutive frames."""
+    runs: list[list[int]] = []
+    for i in frames:
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    return runs
 
 
 def label(folder: str | Path, video: str | Path, instrument: str, task: str, camera: Camera | None = None,

@@ -160,4 +160,10 @@ def test_a_cut_splits_the_episode_into_shots_each_fitted_afresh(synth_episode, t
     errors = pose_errors({**poses, "frames": poses["frames"][6:]}, {**gt, "frames": gt["frames"][6:]})
     assert np.median(errors["origin_m"]) < 0.005
     assert np.median([f["quality"]["iou"] for f in poses["frames"][6:]]) > 0.8
-    assert pipeline.quality_summary(folder)["cuts"] == [6]
+    summary = pipeline.quality_summary(folder)
+    assert summary["cuts"] == [6] and summary["target_touching"] == []  # one instrument: nothing to split
+
+
+def test_frames_touching_another_instrument_are_summarised_as_runs():
+    assert pipeline._runs([0, 1, 2, 5, 7, 8]) == [[0, 2], [5, 5], [7, 8]]
+    assert pipeline._runs([]) == []

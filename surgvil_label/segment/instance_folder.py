@@ -5,7 +5,9 @@ segmented), `masks/` rewritten so that only the target instrument is tool (1); t
 become `OTHER_INSTRUMENT` (3), pixels the fit ignores, as they may hide it. `instances.json`
 records the choice, shot by shot: the given target picks the instrument of the first shot;
 after a scene cut the instruments are new ones, and the target is the one the new shot
-shows longest.
+shows longest. It also lists the frames where the target touches another instrument
+(`target_touching_frames`): there the split between them is the tracker's guess, and a
+reviewer should check it.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import numpy as np
 
 from surgvil_label.files import staged_dir, write_json
 from surgvil_label.labels import OTHER_INSTRUMENT, TOOL, TOOL_VALUES, copy_segmenter_note
-from surgvil_label.segment.instances import (InstanceConfig, Target, choose_target, track_instances,
+from surgvil_label.segment.instances import (InstanceConfig, Target, choose_target, touching_tracks, track_instances,
                                              track_opening_backwards)
 
 MARKER = ".instances.json"  # inside a rewritten masks/: its originals are in masks_all/
@@ -62,12 +64,13 @@ def write_instances(folder: str | Path, target: Target = "auto", config: Instanc
                                               start, end, config, next_id)
         seen = _frames_seen(stage, len(files))
         shots = _shot_targets(stage, bounds, seen, target, config)
+        touching = _target_touching(stage, shots, config)
     if source.name == "masks":
         with staged_dir(folder / "masks_all", overwrite=True) as stage:
             for f in files:
                 shutil.copyfile(f, stage / f.name)
             copy_segmenter_note(source, stage)
-    document = _document(target, shots, seen, len(files), config)
+    document = _document(target, shots, seen, touching, len(files), config)
     _write_target_masks(folder, shots, progress)
     write_json(folder / "instances.json", document)
     return document
@@ -101,13 +104,20 @@ def _shot_targets(instances: Path, bounds: list[int], seen: dict[int, list[int]]
     return shots
 
 
-def _document(target: Target, shots: list[dict], seen: dict[int, list[int]], frames: int,
+def _target_touching(instances: Path, shots: list[dict], config: InstanceConfig) -> list[int]:
+    """The frames where the shot's target shares a component with another track (`touching_tracks`)."""
+    return [i for shot in shots if shot["target"] is not None for i in range(shot["start"], shot["end"])
+            if shot["target"] in touching_tracks(_read(instances / f"{i:06d}.png"), config)]
+
+
+def _document(target: Target, shots: list[dict], seen: dict[int, list[int]], touching: list[int], frames: int,
               config: InstanceConfig) -> dict:
     return {
         "target": shots[0]["target"], "chosen_by": shots[0]["chosen_by"],
         "point": None if target == "auto" else [int(v) for v in target], "frames": frames,
         "shots": shots,
         "tracks": [{"id": k, "frames_visible": len(v), "first": v[0], "last": v[-1]} for k, v in sorted(seen.items())],
+        "target_touching_frames": touching,
         "identity_switches": None,  # known only against ground truth (benchmarks/instances.py)
         "config": asdict(config),
     }

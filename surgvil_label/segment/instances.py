@@ -285,11 +285,24 @@ def _tracking_size(shape: tuple[int, ...], config: InstanceConfig) -> tuple[int,
 
 def instruments_apart(ids: np.ndarray, config: InstanceConfig = InstanceConfig()) -> bool:
     """Whether each component of a frame's instrument pixels (track ids (H, W)) holds one track,
-    the components as the tracker sees them: at its working size, opened, specks dropped (so a
-    bridge of a pixel or two between two tracks does not count as touching)."""
+    the components as the tracker sees them (`touching_tracks`)."""
+    return not touching_tracks(ids, config)
+
+
+def touching_tracks(ids: np.ndarray, config: InstanceConfig = InstanceConfig()) -> set[int]:
+    """The tracks of a frame (track ids (H, W)) that share a component of its instrument pixels
+    with another track: where they meet, their split is the tracker's guess. The components
+    are as the tracker sees them: at its working size, opened, specks dropped (so a bridge of
+    a pixel or two between two tracks does not count as touching)."""
     if ids.shape[1] > config.work_width:
         ids = cv2.resize(ids, _tracking_size(ids.shape, config), interpolation=cv2.INTER_NEAREST)
-    return all(len(np.unique(ids[part])) == 1 for part in _components(ids > 0, config))
+    touching = set()
+    for part in _components(ids > 0, config):
+        tracks = np.unique(ids[part])
+        tracks = tracks[tracks > 0]
+        if len(tracks) > 1:
+            touching.update(int(k) for k in tracks)
+    return touching
 
 
 def track_opening_backwards(tool_at: Callable[[int], np.ndarray], ids_at: Callable[[int], np.ndarray],

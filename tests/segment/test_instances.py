@@ -9,7 +9,7 @@ import pytest
 from surgvil_label.segment.instance_folder import MARKER, target_labels, write_instances
 from surgvil_label.segment._shaft_entries import _border_runs, _shaft_band
 from surgvil_label.segment.instances import (InstanceConfig, backward_ids, choose_target, identity_switches,
-                                             instruments_apart, parse_target, track_instances)
+                                             instruments_apart, parse_target, touching_tracks, track_instances)
 
 H, W = 120, 160
 
@@ -228,6 +228,7 @@ def test_write_instances_keeps_only_the_target_as_tool(two_tool_episode):
     assert document["target"] == 2 and document["chosen_by"] == "point" and document["point"] == [135, 55]
     assert [t["id"] for t in document["tracks"]] == [1, 2]
     assert all(t["frames_visible"] == 12 and (t["first"], t["last"]) == (0, 11) for t in document["tracks"])
+    assert document["target_touching_frames"] == []  # the shafts cross only after frame 11
     assert json.loads((folder / "instances.json").read_text()) == document
     assert [np.array_equal(a, b) for a, b in zip(read_all(folder / "masks_all"), original)] == [True] * 12
     masks, instances = read_all(folder / "masks"), read_all(folder / "instances")
@@ -288,6 +289,7 @@ def test_a_shot_opening_with_instruments_touching_is_split_from_the_first_frame_
     assert [instruments_apart(p) for p in forward] == [False] * 6 + [True] * 6
     document = write_instances(folder, (40, 60))
     assert document["target"] == 1 and [t["id"] for t in document["tracks"]] == [1, 2]
+    assert document["target_touching_frames"] == [0, 1, 2, 3, 4, 5]  # where the split is the tracker's guess
     instances = read_all(folder / "instances")
     assert [np.array_equal(a, b) for a, b in zip(instances[6:], forward[6:])] == [True] * 6  # apart: as tracked
     split = [min(iou(p == k, g == k) for k in (1, 2)) for p, g in zip(instances, gt)]
@@ -307,6 +309,8 @@ def test_instruments_apart_and_backward_ids():
     bridged[2, 6:10] = 2  # a pixel wide: the tracker's opening breaks it
     touching[2:5, 6:10] = 2
     assert instruments_apart(bridged) and not instruments_apart(touching)
+    touching[7:9, 1:4] = 3  # a third instrument, apart from both
+    assert touching_tracks(touching) == {1, 2} and touching_tracks(bridged) == set()
     backward = np.where(ids == 1, 7, np.where(ids == 2, 3, 0)).astype(np.uint8)
     backward[7:9, 1:4] = 9  # only the backward pass sees it
     assert backward_ids(ids, backward, next_id=5) == {7: 1, 3: 2, 9: 5}

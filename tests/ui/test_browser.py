@@ -252,11 +252,16 @@ def test_choosing_the_instrument_on_the_review_page_labels_the_episode_again_wit
                           data={"instrument": "lnd", "task": "pick up the needle", "target": "auto"})
     episode_id = made.json()["episodes"][0]["id"]
     with session_scope(Settings(data_dir=Path(env["SURGVIL_DATA_DIR"])).database) as session:
-        session.get(Episode, episode_id).status = "failed"  # no worker here: its run ended, it may run again
+        episode = session.get(Episode, episode_id)
+        episode.status = "failed"  # no worker here: its run ended, it may run again
+        # As an earlier run's summary left it (`pipeline.quality_summary`): frames 0-4 and 9 touching.
+        episode.quality = {"instruments": 2, "target": 1, "target_touching": [[0, 4], [9, 9]]}
     d = browser
     _login(d, base, token, f"/episodes/{episode_id}")
     wait_for(lambda: _text(d, "#status") == "failed", 20, "the review page to load")
     assert _text(d, "#target").startswith("auto")
+    # Numbered as the frame slider numbers them.
+    assert "the target touches another instrument in frames 1–5, 10: check its split there" in _text(d, "#summary")
     d.find_element(By.ID, "choose-target").click()
     frame = d.find_element(By.ID, "frame")
     assert frame.get_attribute("src").endswith(f"/episodes/{episode_id}/frames/0.jpg")

@@ -5,7 +5,7 @@ const root = document.getElementById("review");
 const episodeId = Number(root.dataset.episode);
 const $ = (id) => document.getElementById(id);
 const state = { index: 0, frames: [], fps: 30, playing: null, flagged: [], series: null, needle: null, poll: null,
-                choosing: false, choice: null };
+                touching: [], choosing: false, choice: null };
 
 async function load() {
   const episode = await api(`/episodes/${episodeId}`);
@@ -35,11 +35,14 @@ function showEpisode(e) {
   $("status").textContent = e.status;
   $("status").className = `badge ${e.status}`;
   const q = e.quality || {};
+  state.touching = q.target_touching || [];
   $("summary").textContent = `${e.filename} · ${e.instrument} · "${e.task}" · frames ${e.start}–${e.end}` +
     (q.frames ? ` · mean confidence ${Math.round(100 * q.mean_confidence)}% · ${q.low_confidence_frames} low-confidence frames` : "") +
     (q.camera_moved_frames ? ` · camera moved in ${q.camera_moved_frames} frames` : "") +
-    (q.cuts && q.cuts.length ? ` · scene cuts at frames ${q.cuts.join(", ")}` : "") +
+    (q.cuts && q.cuts.length ? ` · scene cuts at frames ${q.cuts.map((i) => i + 1).join(", ")}` : "") +
     (q.instruments ? ` · ${q.instruments} instruments in view, fitting #${q.target}` : "") +
+    (q.target_touching && q.target_touching.length ? ` · the target touches another instrument in frames ${
+      q.target_touching.map(([a, b]) => (a === b ? `${a + 1}` : `${a + 1}–${b + 1}`)).join(", ")}: check its split there` : "") +
     (e.error ? ` · error: ${e.error}` : "");
   $("target").textContent = e.target === "auto" ? "auto: the instrument visible longest"
     : e.target ? `the instrument at ${e.target} (x,y px) on the first frame` : "none given: one instrument in view";
@@ -72,7 +75,9 @@ function seek(index) {
   const frame = state.frames[state.index];
   if (frame) {
     $("frame-quality").textContent = `confidence ${frame.confidence.toFixed(2)} · dice ${frame.quality.dice ?? "–"}` +
-      (frame.flags.length ? ` · flagged: ${frame.flags.join(", ")}` : "");
+      (frame.flags.length ? ` · flagged: ${frame.flags.join(", ")}` : "") +
+      (state.touching.some(([a, b]) => a <= state.index && state.index <= b)
+        ? " · touches another instrument: check the split" : "");
   }
   drawPlots();
   showNeedle();
