@@ -227,8 +227,10 @@ def quality_summary(folder: str | Path) -> dict:
         "cuts": None if motion is None else motion["cuts"],
         "instruments": None if instances is None else len(instances["tracks"]),
         "target": None if instances is None else instances["target"],
-        # Runs [first, last] of frames whose split from another instrument is the tracker's guess.
-        "target_touching": None if instances is None else _runs(instances.get("target_touching_frames", [])),
+        # Runs [first, last] of frames whose split from another instrument is the tracker's guess
+        # (None where the instances stage did not run, or ran before it listed them).
+        "target_touching": _runs(instances["target_touching_frames"])
+        if instances and "target_touching_frames" in instances else None,
     }
 
 

@@ -41,11 +41,16 @@ function showEpisode(e) {
     (q.camera_moved_frames ? ` · camera moved in ${q.camera_moved_frames} frames` : "") +
     (q.cuts && q.cuts.length ? ` · scene cuts at frames ${q.cuts.map((i) => i + 1).join(", ")}` : "") +
     (q.instruments ? ` · ${q.instruments} instruments in view, fitting #${q.target}` : "") +
-    (q.target_touching && q.target_touching.length ? ` · the target touches another instrument in frames ${
-      q.target_touching.map(([a, b]) => (a === b ? `${a + 1}` : `${a + 1}–${b + 1}`)).join(", ")}: check its split there` : "") +
+    (state.touching.length ? ` · the target touches another instrument in frames ${shownRuns(state.touching)}` +
+      ": check its split there" : "") +
     (e.error ? ` · error: ${e.error}` : "");
   $("target").textContent = e.target === "auto" ? "auto: the instrument visible longest"
     : e.target ? `the instrument at ${e.target} (x,y px) on the first frame` : "none given: one instrument in view";
+}
+
+// Runs [first, last] of frame indices, numbered as the frame slider numbers them (from 1).
+function shownRuns(runs) {
+  return runs.map(([a, b]) => (a === b ? `${a + 1}` : `${a + 1}–${b + 1}`)).join(", ");
 }
 
 function seriesOf(frames) {
