@@ -62,28 +62,31 @@ def write_instances(folder: str | Path, target: Target = "auto", config: Instanc
             next_id = track_opening_backwards(lambda i: _tool(_read(files[i])), lambda i: _read(stage / files[i].name),
                                               lambda i, ids: cv2.imwrite(str(stage / files[i].name), ids),
                                               start, end, config, next_id)
-        seen = _frames_seen(stage, len(files))
+        seen, touching = _frames_seen(stage, len(files), config)
         shots = _shot_targets(stage, bounds, seen, target, config)
-        touching = _target_touching(stage, shots, config)
     if source.name == "masks":
         with staged_dir(folder / "masks_all", overwrite=True) as stage:
             for f in files:
                 shutil.copyfile(f, stage / f.name)
             copy_segmenter_note(source, stage)
-    document = _document(target, shots, seen, touching, len(files), config)
+    document = _document(target, shots, seen, _target_touching(shots, touching), len(files), config)
     _write_target_masks(folder, shots, progress)
     write_json(folder / "instances.json", document)
     return document
 
 
-def _frames_seen(instances: Path, frames: int) -> dict[int, list[int]]:
-    """Track id -> the frames it is seen in."""
+def _frames_seen(instances: Path, frames: int,
+                 config: InstanceConfig) -> tuple[dict[int, list[int]], dict[int, set[int]]]:
+    """Track id -> the frames it is seen in, and -> those where it touches another track (`touching_tracks`)."""
     seen: dict[int, list[int]] = {}
+    touching: dict[int, set[int]] = {}
     for i in range(frames):
         ids = _read(instances / f"{i:06d}.png")
         for k in np.unique(ids[ids > 0]):
             seen.setdefault(int(k), []).append(i)
-    return seen
+        for k in touching_tracks(ids, config):
+            touching.setdefault(k, set()).add(i)
+    return seen, touching
 
 
 def _shot_targets(instances: Path, bounds: list[int], seen: dict[int, list[int]], target: Target,
@@ -104,10 +107,9 @@ def _shot_targets(instances: Path, bounds: list[int], seen: dict[int, list[int]]
     return shots
 
 
-def _target_touching(instances: Path, shots: list[dict], config: InstanceConfig) -> list[int]:
-    """The frames where the shot's target shares a component with another track (`touching_tracks`)."""
-    return [i for shot in shots if shot["target"] is not None for i in range(shot["start"], shot["end"])
-            if shot["target"] in touching_tracks(_read(instances / f"{i:06d}.png"), config)]
+def _target_touching(shots: list[dict], touching: dict[int, set[int]]) -> list[int]:
+    """The frames where each shot's target touches another track."""
+    return [i for shot in shots for i in range(shot["start"], shot["end"]) if i in touching.get(shot["target"], ())]
 
 
 def _document(target: Target, shots: list[dict], seen: dict[int, list[int]], touching: list[int], frames: int,
