@@ -62,7 +62,7 @@ def write_instances(folder: str | Path, target: Target = "auto", config: Instanc
             next_id = track_opening_backwards(lambda i: _tool(_read(files[i])), lambda i: _read(stage / files[i].name),
                                               lambda i, ids: cv2.imwrite(str(stage / files[i].name), ids),
                                               start, end, config, next_id)
-        seen, touching = _frames_seen(stage, len(files), config)
+        seen, touching = _frames_of_tracks(stage, len(files), config)
         shots = _shot_targets(stage, bounds, seen, target, config)
     if source.name == "masks":
         with staged_dir(folder / "masks_all", overwrite=True) as stage:
@@ -75,7 +75,7 @@ def write_instances(folder: str | Path, target: Target = "auto", config: Instanc
     return document
 
 
-def _frames_seen(instances: Path, frames: int,
+def _frames_of_tracks(instances: Path, frames: int,
                  config: InstanceConfig) -> tuple[dict[int, list[int]], dict[int, set[int]]]:
     """Track id -> the frames it is seen in, and -> those where it touches another track (`touching_tracks`)."""
     seen: dict[int, list[int]] = {}
