@@ -76,7 +76,7 @@ def write_instances(folder: str | Path, target: Target = "auto", config: Instanc
 
 
 def _frames_of_tracks(instances: Path, frames: int,
-                 config: InstanceConfig) -> tuple[dict[int, list[int]], dict[int, set[int]]]:
+                      config: InstanceConfig) -> tuple[dict[int, list[int]], dict[int, set[int]]]:
     """Track id -> the frames it is seen in, and -> those where it touches another track (`touching_tracks`)."""
     seen: dict[int, list[int]] = {}
     touching: dict[int, set[int]] = {}
