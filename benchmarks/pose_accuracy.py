@@ -17,7 +17,9 @@ segments the video with the shipped segmenter first instead of taking the ground
 tilt, from the masks' note, as `fit` does). `--set FIELD=VALUE` changes a FitConfig field
 for the run (`--set mask_edge_px=0 --set follow_axis_tilt=true` fits the segmenter's masks
 as drawn ones). Each episode's line gives its median signed depth error (negative: nearer
-than the truth).
+than the truth). With several tools the figures are also given over the frames in which
+the others hide less than a tenth of the primary's wrist (`wrist_seen`): what company costs
+where the wrist can be seen, apart from the roll and jaws no image shows.
 """
 
 import argparse
@@ -35,9 +37,11 @@ from surgvil_label.labels import OTHER_INSTRUMENT, TOOL
 from surgvil_label.pose.accuracy import pose_errors
 from surgvil_label.pose.config import FitConfig
 from surgvil_label.pose.episode import fit_video, load_camera
+from surgvil_label.pose.views import wrist_window
 from surgvil_label.synth import SynthConfig, synthesize_episode
 
 HELD_OUT_SEED = 700000
+WRIST_SEEN = 0.9  # the share of the primary's wrist seen that counts a frame as one whose wrist shows
 
 
 def main() -> None:
@@ -66,10 +70,21 @@ def main() -> None:
     if len(tables) > 1:
         base = min(tables)
         for tools in sorted(tables)[1:]:
-            ratios = {k: np.median(np.concatenate(tables[tools][0][k])) / np.median(np.concatenate(tables[base][0][k]))
-                      for k in ("origin_m", "rotation_deg", "tip_m", "jaw_deg")}
-            print(f"\nmedians with {tools} tools / with {base}: "
-                  + ", ".join(f"{k.rsplit('_', 1)[0]} {v:.2f}x" for k, v in ratios.items()))
+            print(f"\nmedians with {tools} tools / with {base}: " + ratios(tables[tools][0], tables[base][0]))
+            shown = np.concatenate(tables[tools][0]["wrist_seen"]) >= WRIST_SEEN
+            if base == 1 and shown.any():  # the same motions, frame for frame
+                print(f"  on the {shown.mean():.0%} of frames whose wrist the others leave seen: "
+                      + ratios(tables[tools][0], tables[base][0], shown))
+
+
+def ratios(errors: dict, base: dict, frames: np.ndarray | None = None) -> str:
+    """The medians of `errors` over those of `base`, over the given frames (a boolean mask) or all."""
+    def median(table, key):
+        v = np.concatenate(table[key])
+        return np.median(v if frames is None else v[frames])
+
+    return ", ".join(f"{key.rsplit('_', 1)[0]} {median(errors, key) / median(base, key):.2f}x"
+                     for key in ("origin_m", "rotation_deg", "tip_m", "jaw_deg"))
 
 
 def run(tools: int, args) -> tuple[dict, float, int]:
@@ -97,12 +112,38 @@ def run(tools: int, args) -> tuple[dict, float, int]:
                 frames += len(poses["frames"])
                 episode_errors = pose_errors(poses, json.loads((episode / "gt.json").read_text()))
                 episode_errors["confident"] = np.array(["low_confidence" not in f["flags"] for f in poses["frames"]])
+                if tools > 1:
+                    episode_errors["wrist_seen"] = wrist_seen(episode, SynthConfig(instrument=instrument,
+                                                                                   frames=args.frames, seed=seed))
                 for key, values in episode_errors.items():
                     errors.setdefault(key, []).append(values)
                 print(f"  {instrument} seed {seed}, {tools} tools: {len(poses['frames'])} frames fitted, median rotation "
                       f"{np.median(episode_errors['rotation_deg']):.2f} deg, depth bias {depth_bias_mm(poses, episode):+.2f} mm",
                       flush=True)
     return errors, seconds, frames
+
+
+def wrist_seen(episode: Path, alone: SynthConfig) -> np.ndarray:
+    """(N,) the share of the primary tool's pixels in its true wrist window that the others leave seen.
+
+    The primary moves and is drawn the same with or without company (its own random streams),
+    so the episode synthesized with it alone shows what the others hide part of.
+    """
+    folder = episode.with_name(episode.name + "-alone")
+    synthesize_episode(folder, alone)
+    truth, truth_alone = (json.loads((f / "gt.json").read_text())["frames"] for f in (episode, folder))
+    K = load_camera(episode / "camera.json").K
+    shares = []
+    for frame, frame_alone in zip(truth, truth_alone):
+        T = np.array(frame["T_camera_tool"])
+        if not np.allclose(T, frame_alone["T_camera_tool"]):
+            raise SystemExit(f"{episode.name}: the primary tool moves otherwise alone; wrist_seen cannot be measured")
+        window, name = wrist_window(T[:3, 3], T[:3, 2], K), f"{frame['index']:06d}.png"
+        seen = cv2.imread(str(episode / "instances" / name), cv2.IMREAD_GRAYSCALE) == 1
+        whole = cv2.imread(str(folder / "masks" / name), cv2.IMREAD_GRAYSCALE) == TOOL
+        seen_px, whole_px = (window.sample(m.astype(np.float32), 64).sum() for m in (seen, whole))
+        shares.append(seen_px / max(whole_px, 1e-6))
+    return np.array(shares)
 
 
 def fit_config(args) -> FitConfig:
@@ -158,17 +199,28 @@ def report(tools: int, args, errors: dict, seconds: float, frames: int) -> None:
     print(f"\n{tools} tool(s), {args.masks} masks{split}: {frames} frames, 960x540, device {args.device}: "
           f"{frames / seconds:.2f} frames/s ({seconds / frames:.3f} s per frame, reading and fitting)")
     # The frames the fit vouches for (not flagged low_confidence): what a reviewer keeps.
-    confident = np.concatenate(errors["confident"])
-    print(f"{'error':14s} {'median':>9s} {'p90':>9s}   confident frames ({confident.mean():.0%}): median")
+    subsets = {"confident": np.concatenate(errors["confident"])}
+    if "wrist_seen" in errors:
+        subsets["wrist seen"] = np.concatenate(errors["wrist_seen"]) >= WRIST_SEEN
+    titles = [f"{name} frames ({frames.mean():.0%}): median" for name, frames in subsets.items()]
+    print(f"{'error':14s} {'median':>9s} {'p90':>9s}   " + "   ".join(titles))
     for key, values in errors.items():
-        if key == "confident":
+        if key in ("confident", "wrist_seen"):
             continue
         v = np.concatenate(values)
         unit, scale = ("mm", 1000.0) if key.endswith("_m") else ("deg", 1.0)
         name = f"{key.rsplit('_', 1)[0]} ({unit})"
-        per_frame = len(v) == len(confident) and confident.any()  # jitter is per pair of frames
-        kept = f"{np.median(v[confident]) * scale:9.2f}" if per_frame else f"{'-':>9s}"
-        print(f"{name:14s} {np.median(v) * scale:9.2f} {np.percentile(v, 90) * scale:9.2f}   {kept}")
+        medians = [f"{subset_median(v, frames, scale):>9s}".ljust(len(title))
+                   for title, frames in zip(titles, subsets.values())]
+        print(f"{name:14s} {np.median(v) * scale:9.2f} {np.percentile(v, 90) * scale:9.2f}   "
+              + "   ".join(medians).rstrip())
+
+
+def subset_median(values: np.ndarray, frames: np.ndarray, scale: float) -> str:
+    """The median over the given frames; '-' for figures not per frame (jitter is per pair) or no frames."""
+    if len(values) != len(frames) or not frames.any():
+        return "-"
+    return f"{np.median(values[frames]) * scale:.2f}"
 
 
 if __name__ == "__main__":
