@@ -124,7 +124,8 @@ def run(tools: int, args) -> tuple[dict, float, int]:
 
 
 def wrist_seen(episode: Path, alone: SynthConfig) -> np.ndarray:
-    """(N,) the share of the primary tool's pixels in its true wrist window that the others leave seen.
+    """(N,) the share of the primary tool's pixels in its true wrist window that the others leave seen
+    (0 where the window shows none of it even alone).
 
     The primary moves and is drawn the same with or without company (its own random streams),
     so the episode synthesized with it alone shows what the others hide part of.
