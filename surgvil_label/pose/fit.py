@@ -6,8 +6,9 @@ velocity, and the window's frames are optimised together. Frames whose tool is a
 skipped (their pose is held and flagged), so they never pull on their neighbours. A scene
 cut starts afresh: no window spans it and nothing is carried across it. A window that
 explains its frames much worse than the shot's best did is searched afresh too, as is one
-that shows the wrist again after an occlusion, and the fresh fit kept where it does
-better; so is one whose frames are explained better with a blade swung back onto the
+that shows the wrist again after an occlusion (from the last pose held, without the
+grid search, as well as from a first frame's search), and the fresh fit kept where it
+does better; so is one whose frames are explained better with a blade swung back onto the
 blades seen (`search.blade_swings`). A shot's first windows, and those before a kept
 fresh search, are also fitted backwards from the frames after them, each kept where that
 explains it better.
@@ -218,11 +219,15 @@ class _Tracker:
         return self.wrist_seen < WRIST_HIDDEN and float(solution.wrist_seen.median()) >= WRIST_SEEN_AGAIN
 
     def _recovered(self, present: list[FrameViews], solution: Solution, drifted: bool) -> Solution:
-        """The window fitted again from its last frame's first-frame search, if that explains it better.
+        """The window fitted again from the last pose held (`_held_starts`) and from its last frame's
+        first-frame search; whichever explains it best of the three is kept.
 
         `drifted`: searched because its loss rose (not only because its wrist is seen again).
         """
         tracked, view = self.history, present[-1]
+        held = self._refined_from(present, *self._held_starts(present))
+        if self._explains_better(present, held, solution):
+            solution = held
         axis = self._axis(view)
         # A shaft does not turn round within a window: an axis pointing the other way has
         # taken the wrong end for the wrist (one hidden by another instrument, say).
@@ -313,6 +318,19 @@ class _Tracker:
             T, q = search_around(self.instrument, T, q, coarse, fine, self.config)
             starts.append((T, q))
         return torch.stack([t for t, _ in starts]), torch.stack([j for _, j in starts])
+
+    def _held_starts(self, views: list[FrameViews]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each frame's start without the grid search: the last fitted pose, moved onto the frame's
+        shaft axis, its roll and joints held.
+
+        Where another instrument hides part of one blade, the grid search can fold the jaw
+        shut onto the other (`search._closing_steps`), and a first-frame search beside
+        another instrument can miss the open jaw too: two-tool 600101, frames 16-33, with
+        88-97 % of the wrist seen, were fitted 24-43 deg off with the jaw 0-19 deg against
+        a true 60-71, though the truth's loss there is 20-30 % lower.
+        """
+        T, q = self.history[-1]
+        return torch.stack([self._onto_shaft_axis(view, T) for view in views]), q.expand(len(views), 3).clone()
 
     def _axis(self, view: FrameViews) -> ShaftAxis | None:
         # Each frame's axis is wanted again by the backward sweeps and fresh searches.

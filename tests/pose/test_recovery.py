@@ -119,3 +119,29 @@ def test_a_candidate_is_judged_by_the_images_around_both_wrists(episode):
     assert tracker._explains_better(views, truth, rolled)
     assert not tracker._explains_better(views, rolled, truth)
     assert not tracker._explains_better(views, truth, truth)
+
+
+
+def test_a_drifted_window_is_also_fitted_from_the_pose_held(episode):
+    """The pose held, without the grid search: the last fitted pose on each frame's own shaft
+    axis, its roll and joints as they were (where a search folds the jaw, this keeps it open)."""
+    from surgvil_label.pose.frames import roll_of
+    from surgvil_label.pose.shaft import shaft_axis_from_mask
+
+    gt = json.loads((episode / "gt.json").read_text())
+    instrument, camera, config = load_instrument("mcs"), load_camera(episode / "camera.json"), FitConfig()
+    masks = [cv2.imread(str(episode / "masks" / f"{i:06d}.png"), cv2.IMREAD_GRAYSCALE) == 1 for i in range(FRAMES)]
+    views = [FrameViews(i, rgb, mask, config.frame_downscale)
+             for i, (rgb, mask) in enumerate(zip(read_frames(episode / "video.mp4"), masks))]
+    T0 = torch.tensor(gt["frames"][0]["T_camera_shaft"], dtype=torch.float32)
+    q0 = torch.tensor([0.1, -0.2, 0.7])
+    tracker = fit._Tracker(instrument, camera, config)
+    tracker.history = [(T0, q0)]
+    T, q = tracker._held_starts(views)
+    assert torch.equal(q, q0.expand(FRAMES, 3))
+    rolls = roll_of(T.numpy().astype(float))
+    np.testing.assert_allclose(rolls, roll_of(T0[None].numpy().astype(float))[0], atol=1e-5)
+    for start, mask in zip(T.numpy(), masks):
+        axis = shaft_axis_from_mask(mask, camera.K)
+        np.testing.assert_allclose(start[:3, 2], axis.direction, atol=1e-5)
+        np.testing.assert_allclose(start[:3, 3], axis.origin, atol=1e-6)
