@@ -7,8 +7,9 @@ skipped (their pose is held and flagged), so they never pull on their neighbours
 cut starts afresh: no window spans it and nothing is carried across it. A window that
 explains its frames much worse than the shot's best did is fitted afresh too, as is one
 that shows the wrist again after an occlusion: from a first frame's search and from the
-last pose held without the grid search, each kept where it does better; so is one whose frames are explained better with a blade swung back onto the
-blades seen (`search.blade_swings`). A shot's first windows, and those before a kept
+last pose held without the grid search, each kept where it does better; so is one whose
+frames are explained better with a blade swung back onto the blades seen
+(`search.blade_swings`). A shot's first windows, and those before a kept
 fresh search, are also fitted backwards from the frames after them, each kept where that
 explains it better.
 """
